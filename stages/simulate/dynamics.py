@@ -1,0 +1,179 @@
+"""Pursuit-game physics as pure, batched numpy functions (leading axis = game).
+
+Legend: p pursuer position (m), h heading (rad), s speed (m/s), a acceleration action (m/s²),
+φ heading-change action (rad), q target position, u target velocity, d separation (m),
+r measured range (m), b measured bearing (rad), z converted Cartesian position measurement,
+R its covariance.
+
+The gymnasium env and the batched simulator both call these, so one set of dynamics exists.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from stages.params import GameParams
+
+OUTCOMES = ("running", "win", "max_dist_loss", "timeout_loss")
+RUNNING, WIN, MAX_DIST_LOSS, TIMEOUT_LOSS = range(4)
+
+# Columns of the per-game noise block: one row per step (row 0 feeds the first measurement).
+NOISE_RANGE, NOISE_BEARING = 0, 1
+NOISE_PURSUER = slice(2, 6)        # pursuer self-estimate: x, y, vx, vy
+NOISE_TARGET = slice(6, 10)        # target process noise (standard normals, coloured by chol Q)
+NOISE_COLUMNS = 10
+
+
+def action_bounds(game: GameParams) -> tuple[np.ndarray, np.ndarray]:
+    """Low and high of the 2-d action: acceleration (m/s²), heading change (rad)."""
+    dphi = np.deg2rad(game.turn_rate_deg) * game.dt
+    return np.array([-game.max_accel, -dphi]), np.array([game.max_accel, dphi])
+
+
+def check_actions(actions: np.ndarray, game: GameParams) -> np.ndarray:
+    """Validate and clip actions to the action box.
+
+    Finite values outside the box are clipped (the actuator saturates, as SB3 clips its own
+    actions); NaN or infinite values raise ``ValueError``, since no physical command matches them.
+    """
+    actions = np.asarray(actions, dtype=np.float64)
+    if actions.shape[-1] != 2:
+        raise ValueError(f"action must have 2 components (acceleration, heading change), "
+                         f"got shape {actions.shape}")
+    if not np.all(np.isfinite(actions)):
+        raise ValueError(f"action must be finite, got {actions[~np.isfinite(actions).all(-1)][:3]}")
+    low, high = action_bounds(game)
+    return np.clip(actions, low, high)
+
+
+def wrap_angle(a: np.ndarray) -> np.ndarray:
+    """Wrap angles to [−π, π)."""
+    return (np.asarray(a) + np.pi) % (2 * np.pi) - np.pi
+
+
+def step_pursuer(p: np.ndarray, h: np.ndarray, s: np.ndarray, actions: np.ndarray,
+                 game: GameParams) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Eq. 7 as DESIGN.md reads it: rotate the heading by φ, change speed along it, move.
+
+    The heading is kept as state so a pursuer at rest still has one to accelerate along.
+    """
+    h = wrap_angle(h + actions[:, 1])
+    s = np.clip(s + actions[:, 0] * game.dt, 0.0, game.pursuer_max_speed)
+    p = p + (s * game.dt)[:, None] * np.stack([np.cos(h), np.sin(h)], axis=-1)
+    return p, h, s
+
+
+def velocity(h: np.ndarray, s: np.ndarray) -> np.ndarray:
+    """Velocity vectors from heading and speed."""
+    return s[:, None] * np.stack([np.cos(h), np.sin(h)], axis=-1)
+
+
+def transition_matrix(dt: float) -> np.ndarray:
+    """F: constant-velocity model, state (x, y, vx, vy)."""
+    F = np.eye(4)
+    F[0, 2] = F[1, 3] = dt
+    return F
+
+
+def process_noise(dt: float, q: float) -> np.ndarray:
+    """Q of Table 5 (white-acceleration model) times intensity q."""
+    return q * np.array([
+        [dt**3 / 3, 0, dt**2 / 2, 0],
+        [0, dt**3 / 3, 0, dt**2 / 2],
+        [dt**2 / 2, 0, dt, 0],
+        [0, dt**2 / 2, 0, dt],
+    ])
+
+
+def step_target(x: np.ndarray, noise: np.ndarray, game: GameParams) -> np.ndarray:
+    """Target true state (x, y, vx, vy): constant velocity plus process noise w ~ N(0, qQ)."""
+    F = transition_matrix(game.dt)
+    L = np.linalg.cholesky(process_noise(game.dt, 1.0)) * np.sqrt(game.target_process_noise)
+    return x @ F.T + noise @ L.T
+
+
+def separation(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """True pursuer–target distance."""
+    return np.hypot(q[:, 0] - p[:, 0], q[:, 1] - p[:, 1])
+
+
+def measure(p: np.ndarray, q: np.ndarray, noise: np.ndarray, game: GameParams) -> tuple[np.ndarray, np.ndarray]:
+    """Noisy range and bearing from pursuer to target."""
+    rel = q - p
+    r = np.hypot(rel[:, 0], rel[:, 1]) + game.range_noise * noise[:, NOISE_RANGE]
+    b = np.arctan2(rel[:, 1], rel[:, 0]) + np.deg2rad(game.azimuth_noise_deg) * noise[:, NOISE_BEARING]
+    return r, b
+
+
+def pursuer_estimate(p: np.ndarray, v: np.ndarray, noise: np.ndarray, game: GameParams) -> np.ndarray:
+    """Pursuer self-estimate (x, y, vx, vy): truth plus fixed-covariance 'GPS' noise."""
+    sigma = np.array([game.pursuer_pos_sigma] * 2 + [game.pursuer_vel_sigma] * 2)
+    return np.concatenate([p, v], axis=-1) + noise[:, NOISE_PURSUER] * sigma
+
+
+def convert_measurement(r: np.ndarray, b: np.ndarray, pursuer_pos_est: np.ndarray,
+                        game: GameParams) -> tuple[np.ndarray, np.ndarray]:
+    """Range/bearing → Cartesian target position z with covariance R.
+
+    R is diag(σr², (r σθ)²) rotated to the line of sight, so the uncertainty ellipse follows the
+    measurement angle (Figure 1), plus the pursuer's own position variance (z is placed from the
+    pursuer's estimated position).
+    """
+    r_pos = np.maximum(r, 0.0)
+    c, s = np.cos(b), np.sin(b)
+    z = pursuer_pos_est + r_pos[:, None] * np.stack([c, s], axis=-1)
+    var_r = game.range_noise**2
+    var_t = (r_pos * np.deg2rad(game.azimuth_noise_deg)) ** 2
+    R = np.empty((len(r), 2, 2))
+    R[:, 0, 0] = var_r * c * c + var_t * s * s
+    R[:, 1, 1] = var_r * s * s + var_t * c * c
+    R[:, 0, 1] = R[:, 1, 0] = (var_r - var_t) * c * s
+    R[:, 0, 0] += game.pursuer_pos_sigma**2
+    R[:, 1, 1] += game.pursuer_pos_sigma**2
+    return z, R
+
+
+def outcome(d: np.ndarray, t: np.ndarray, game: GameParams) -> np.ndarray:
+    """Outcome code after a step: capture first, then separation, then time-out."""
+    out = np.full(d.shape, RUNNING, dtype=np.int8)
+    out[t >= game.max_steps * game.dt - 1e-9] = TIMEOUT_LOSS
+    out[d > game.max_separation] = MAX_DIST_LOSS
+    out[d < game.capture_radius] = WIN
+    return out
+
+
+def reward(d_prev: np.ndarray, d: np.ndarray, t: np.ndarray, out: np.ndarray, game: GameParams) -> np.ndarray:
+    """Per-step reward (Eq. 8, or the closing-distance correction); terminal rewards replace it.
+
+    ``seed``: −d (Eq. 8). ``closing``: d_prev − d, potential-based shaping with Φ = −d, which keeps
+    the capture game's optimal policy and removes the seed reward's pay-off for fleeing.
+    Terminal: capture_bonus − t on a win, −loss_penalty on either loss (Section 2.5).
+    """
+    r = -d if game.reward == "seed" else d_prev - d
+    r = np.where(out == WIN, game.capture_bonus - t, r)
+    return np.where((out == MAX_DIST_LOSS) | (out == TIMEOUT_LOSS), -game.loss_penalty, r)
+
+
+def initial_conditions(pursuer_pos: np.ndarray, target_pos: np.ndarray, target_heading: np.ndarray,
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """Initial distance, and angle of the pursuer→target vector relative to the target's heading.
+
+    0 = chasing from behind, ±π = head-on, wrapped to [−π, π).
+    """
+    rel = target_pos - pursuer_pos
+    dist = np.hypot(rel[:, 0], rel[:, 1])
+    angle = wrap_angle(np.arctan2(rel[:, 1], rel[:, 0]) - target_heading)
+    return dist, angle
+
+
+def capture_bound(pursuer_pos: np.ndarray, target_pos: np.ndarray, target_vel: np.ndarray,
+                  game: GameParams) -> np.ndarray:
+    """Earliest t ≤ T (on the step grid) at which the target's straight-line position lies within
+    vmax·t + ε of the pursuer's start; NaN where none does (the game is not capturable).
+
+    An upper bound on any policy: perfect information, instant top speed, no turn limit.
+    """
+    t = np.arange(game.max_steps + 1) * game.dt
+    rel = (target_pos - pursuer_pos)[:, None, :] + target_vel[:, None, :] * t[None, :, None]
+    reach = np.hypot(rel[..., 0], rel[..., 1]) <= game.pursuer_max_speed * t + game.capture_radius
+    first = np.argmax(reach, axis=1)
+    return np.where(reach.any(axis=1), t[first], np.nan)
