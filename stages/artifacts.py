@@ -49,6 +49,9 @@ def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
+    umask = os.umask(0)
+    os.umask(umask)
+    os.chmod(tmp_path, 0o666 & ~umask)  # mkstemp makes 0600; give the file the usual mode
     try:
         yield tmp_path
         os.replace(tmp_path, path)
@@ -63,6 +66,21 @@ def _metadata(schema: Schema, params: Any) -> dict[bytes, bytes]:
         b"caml.schema_version": str(schema.version).encode(),
         b"caml.params": json.dumps(params, sort_keys=True, default=str).encode(),
     }
+
+
+def _encoding(schema: Schema) -> dict[str, Any]:
+    """Byte-stream-split for float columns (zstd then compresses them ~35 % better), dictionary
+    encoding for strings only."""
+    floats, strings = [], []
+    for f in schema.arrow:
+        t = f.type.value_type if pa.types.is_fixed_size_list(f.type) or pa.types.is_list(f.type) else f.type
+        name = f"{f.name}.list.element" if t is not f.type else f.name
+        if pa.types.is_floating(t):
+            floats.append(name)
+        elif pa.types.is_string(t):
+            strings.append(name)
+    return {"compression": COMPRESSION, "use_byte_stream_split": floats or False,
+            "use_dictionary": strings or False}
 
 
 def _arrow_schema(schema: Schema, params: Any) -> pa.Schema:
@@ -85,7 +103,7 @@ def write_table(table: pa.Table | dict[str, Any], path: Path, schema: Schema, pa
                                 f"{schema.name} {schema.arrow.names}")
         table = table.cast(target)
     with atomic_path(Path(path)) as tmp:
-        pq.write_table(table, tmp, compression=COMPRESSION, row_group_size=row_group_size)
+        pq.write_table(table, tmp, row_group_size=row_group_size, **_encoding(schema))
     return Path(path)
 
 
@@ -93,7 +111,7 @@ def write_table(table: pa.Table | dict[str, Any], path: Path, schema: Schema, pa
 def table_writer(path: Path, schema: Schema, params: Any = None) -> Iterator[pq.ParquetWriter]:
     """A ParquetWriter on a temp file: each ``write_table`` call adds row groups; renamed at the end."""
     with atomic_path(Path(path)) as tmp:
-        writer = pq.ParquetWriter(tmp, _arrow_schema(schema, params), compression=COMPRESSION)
+        writer = pq.ParquetWriter(tmp, _arrow_schema(schema, params), **_encoding(schema))
         try:
             yield writer
         finally:

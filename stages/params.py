@@ -259,3 +259,176 @@ class RecordPursuitParams:
     distance_bins: tuple[float, ...] = spec((0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0), ge=0,
                                             doc="bin edges of initial distance (m)")
     angle_bins: int = spec(12, ge=2, doc="number of bins of initial angle over [−π, π]")
+
+
+# --------------------------------------------------------------------------------------------
+# Obstacle world (Chapter 4, DESIGN.md §4): simulate.obstacles, train.obstacles, record.obstacles.
+# --------------------------------------------------------------------------------------------
+OBSTACLE_KINDS = ("building", "jersey_barrier", "wall", "red_smooth", "pole", "tree")
+ENVIRONMENT_PROPERTIES = ("day", "dusk", "night", "rain", "snow", "lava_ground", "sand_ground",
+                          "red_objects", "sensor_noise", "corrupted")
+FAULT_MODES = ("ground", "sky", "tilted", "black")
+
+
+@dataclasses.dataclass(frozen=True)
+class PropertyMixParams:
+    """simulate.obstacles.property_mix: relative weight of each environment property (one per path)."""
+
+    day: float = spec(1.0, ge=0, doc="daylight, high sun")
+    dusk: float = spec(1.0, ge=0, doc="low orange sun, dim sky")
+    night: float = spec(1.0, ge=0, doc="no sun; the robot's headlamp only")
+    rain: float = spec(1.0, ge=0, doc="grey fog plus rain streaks drawn over the image")
+    snow: float = spec(1.0, ge=0, doc="white fog, snow ground plus flakes drawn over the image")
+    lava_ground: float = spec(1.0, ge=0, doc="glowing lava ground texture")
+    sand_ground: float = spec(1.0, ge=0, doc="sand ground texture")
+    red_objects: float = spec(1.0, ge=0, doc="every obstacle red and smooth (specular)")
+    sensor_noise: float = spec(1.0, ge=0, doc="Gaussian pixel noise")
+    corrupted: float = spec(1.0, ge=0, doc="blocks, stripes and JPEG compression artefacts")
+
+    def __post_init__(self) -> None:
+        if sum(dataclasses.astuple(self)) <= 0:
+            raise ParamsError("params.yaml: simulate.obstacles.property_mix must have a weight > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObstacleLayoutParams:
+    """simulate.obstacles.<world>: the obstacle layout and the paths driven through one world."""
+
+    n_paths: int = spec(600, ge=1, doc="seeded paths driven in this world (frames = n_paths × steps_per_path)")
+    n_obstacles: int = spec(70, ge=1, doc="obstacles placed in the arena")
+    arena_size: float = spec(90.0, gt=10, doc="side of the square arena holding the obstacles (m)")
+    min_gap: float = spec(3.0, ge=0, doc="minimum free gap between obstacle bounding circles (m)")
+    kinds: tuple[str, ...] = spec(("building", "jersey_barrier", "wall", "red_smooth"),
+                                  choices=OBSTACLE_KINDS, doc="obstacle kinds placed in this world")
+
+    def __post_init__(self) -> None:
+        if not self.kinds:
+            raise ParamsError("params.yaml: simulate.obstacles.<world>.kinds must name at least one kind")
+
+
+@dataclasses.dataclass(frozen=True)
+class LidarParams:
+    """simulate.obstacles.lidar: the simulated planar LiDAR across the camera's field of view."""
+
+    n_rays: int = spec(121, ge=3, doc="rays spread evenly across the horizontal field of view")
+    height: float = spec(0.4, gt=0, doc="height of the scan plane above the ground (m)")
+    max_range: float = spec(30.0, gt=0, doc="farthest return (m); no return reads as this range")
+    blocked_distance: float = spec(6.0, gt=0, doc="a frame is 'blocked' if the nearest return is closer (m)")
+
+    def __post_init__(self) -> None:
+        if self.blocked_distance >= self.max_range:
+            raise ParamsError("params.yaml: simulate.obstacles.lidar.blocked_distance must be < max_range "
+                              f"({self.max_range}), got {self.blocked_distance}")
+
+
+@dataclasses.dataclass(frozen=True)
+class LabelParams:
+    """simulate.obstacles.labels: thresholds of the expert condition labels (Table 12), from the truth."""
+
+    near_range: float = spec(10.0, gt=0, doc="'object off to left/right': nearest obstacle closer than this (m)")
+    side_bearing_deg: float = spec(10.0, ge=0, lt=90, doc="... and at least this far off the heading (deg)")
+    clear_range: float = spec(10.0, gt=0, doc="'clear': no LiDAR return closer than this (m)")
+    dark_luminance: float = spec(0.2, gt=0, lt=1, doc="'dark': mean image luminance in [0, 1] below this")
+    shadow_range: float = spec(10.0, gt=0, doc="'shadow': the nearest face, closer than this (m), ...")
+    shadow_cos: float = spec(0.05, ge=-1, le=1, doc="... faces away from the sun: cos(normal, sun) below this")
+    building_close_range: float = spec(10.0, gt=0, doc="'building close': a building return closer than this (m)")
+    barrier_range: float = spec(8.0, gt=0, doc="'barrier': a jersey barrier or wall return closer than this (m)")
+    very_close_range: float = spec(3.0, gt=0, doc="'obstacle very close': nearest return closer than this (m)")
+    close_range: float = spec(8.0, gt=0, doc="'obstacle close': nearest return in [very_close_range, this) (m)")
+    smooth_range: float = spec(10.0, gt=0, doc="'smooth surface': a smooth (red) obstacle return closer than this (m)")
+
+    def __post_init__(self) -> None:
+        if self.very_close_range >= self.close_range:
+            raise ParamsError("params.yaml: simulate.obstacles.labels.very_close_range must be < close_range "
+                              f"({self.close_range}), got {self.very_close_range}")
+
+
+@dataclasses.dataclass(frozen=True)
+class EffectParams:
+    """simulate.obstacles.effects: strengths of the image-space effects of some properties."""
+
+    noise_sigma: float = spec(0.08, ge=0, le=1, doc="sensor_noise: Gaussian pixel noise σ (fraction of full scale)")
+    rain_streaks: int = spec(90, ge=0, doc="rain: streaks drawn per frame (at 128 px; scales with area)")
+    snow_flakes: int = spec(160, ge=0, doc="snow: flakes drawn per frame (at 128 px; scales with area)")
+    fog_start: float = spec(4.0, ge=0, doc="rain/snow: fog starts at this distance (m)")
+    fog_end: float = spec(35.0, gt=0, doc="rain/snow: fog is opaque beyond this distance (m)")
+    jpeg_quality: int = spec(8, ge=1, le=100, doc="corrupted: JPEG quality of the compression artefacts")
+    corrupt_blocks: int = spec(4, ge=0, doc="corrupted: at most this many displaced or coloured blocks")
+
+    def __post_init__(self) -> None:
+        if self.fog_start >= self.fog_end:
+            raise ParamsError("params.yaml: simulate.obstacles.effects.fog_start must be < fog_end "
+                              f"({self.fog_end}), got {self.fog_start}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObstacleWorldParams:
+    """simulate.obstacles: the MuJoCo obstacle world, its paths, LiDAR truth and labels."""
+
+    seed: int = spec(0, ge=0, doc="seed of layouts, paths, properties, faults and image effects")
+    image_size: int = spec(128, ge=32, le=1024, doc="square frame side (px); the seed used 800")
+    fovy_deg: float = spec(60.0, gt=10, lt=150, doc="camera field of view (deg), vertical = horizontal")
+    camera_height: float = spec(0.6, gt=0, doc="camera height above the ground (m)")
+    steps_per_path: int = spec(20, ge=1, doc="frames per path")
+    step_length: float = spec(0.6, gt=0, doc="distance driven between frames (m)")
+    start_distance_min: float = spec(3.0, ge=0, doc="a path starts this far or more from its target obstacle (m)")
+    start_distance_max: float = spec(16.0, gt=0, doc="... and at most this far (m)")
+    aim_jitter_deg: float = spec(25.0, ge=0, le=180, doc="initial heading = bearing to the target ± U(this) (deg)")
+    heading_noise_deg: float = spec(3.0, ge=0, doc="heading random walk σ per step (deg)")
+    clearance: float = spec(1.0, gt=0, doc="the robot keeps this far from every obstacle footprint (m)")
+    fault_fraction: float = spec(0.05, ge=0, le=1, doc="share of paths that are sensor-fault episodes")
+    fault_modes: tuple[str, ...] = spec(FAULT_MODES, choices=FAULT_MODES,
+                                        doc="how the camera is knocked out of its housing")
+    sheet_samples: int = spec(3, ge=1, le=10, doc="contact sheet: sample frames per property and world")
+    property_mix: PropertyMixParams = spec(PropertyMixParams(), doc="mix of environment properties")
+    lidar: LidarParams = spec(LidarParams(), doc="simulated LiDAR")
+    labels: LabelParams = spec(LabelParams(), doc="expert label thresholds (Table 12)")
+    effects: EffectParams = spec(EffectParams(), doc="image-space effects")
+    train: ObstacleLayoutParams = spec(ObstacleLayoutParams(), doc="the train world")
+    test: ObstacleLayoutParams = spec(
+        ObstacleLayoutParams(n_paths=200, n_obstacles=60, arena_size=80.0,
+                             kinds=("building", "jersey_barrier", "wall", "red_smooth", "pole", "tree")),
+        doc="the test world: other layouts and kinds absent from train")
+
+    def __post_init__(self) -> None:
+        if self.start_distance_min >= self.start_distance_max:
+            raise ParamsError("params.yaml: simulate.obstacles.start_distance_min must be < start_distance_max "
+                              f"({self.start_distance_max}), got {self.start_distance_min}")
+        if self.fault_fraction > 0 and not self.fault_modes:
+            raise ParamsError("params.yaml: simulate.obstacles.fault_modes must name a mode when "
+                              "fault_fraction > 0")
+
+
+@dataclasses.dataclass(frozen=True)
+class ObstacleTrainParams:
+    """train.obstacles: the AlexNet-shaped blocked/free classifier, trained on the train world only."""
+
+    seed: int = spec(0, ge=0, doc="seed of the weights, the split and the batch order")
+    epochs: int = spec(6, ge=1, doc="passes over the training frames")
+    max_steps: int = spec(0, ge=0, doc="stop after this many optimiser steps (0: no limit; tiny runs)")
+    batch_size: int = spec(64, ge=1, doc="frames per optimiser step")
+    lr: float = spec(2.0e-4, gt=0, doc="Adam learning rate")
+    weight_decay: float = spec(1.0e-4, ge=0, doc="Adam (L2) weight decay")
+    dropout: float = spec(0.5, ge=0, lt=1, doc="dropout before the first two FC layers (AlexNet)")
+    channels: tuple[int, ...] = spec((64, 192, 384, 256, 256), ge=1,
+                                     doc="output channels of the 5 conv layers (torchvision AlexNet)")
+    hidden: int = spec(4096, ge=1, doc="width of FC1 and of the penultimate FC2 layer (behaviour size)")
+    val_fraction: float = spec(0.1, ge=0, lt=1, doc="share of train-world paths held out for validation")
+    flip: bool = spec(True, doc="augment with horizontal flips (blocked/free is mirror-invariant)")
+    eval_batch_size: int = spec(256, ge=1, doc="frames per inference batch")
+    threads: int = spec(2, ge=1, doc="torch CPU threads")
+
+    def __post_init__(self) -> None:
+        if len(self.channels) != 5:
+            raise ParamsError("params.yaml: train.obstacles.channels must list 5 conv widths, "
+                              f"got {len(self.channels)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class RecordObstacleParams:
+    """record.obstacles: the classifier over every frame, with its penultimate activations."""
+
+    batch_size: int = spec(256, ge=1, doc="frames per inference batch")
+    activation_dtype: str = spec("float16", choices=("float16", "float32"),
+                                 doc="storage type of the 4096 penultimate activations")
+    threads: int = spec(2, ge=1, doc="torch CPU threads")

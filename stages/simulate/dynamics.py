@@ -9,6 +9,8 @@ The gymnasium env and the batched simulator both call these, so one set of dynam
 """
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 
 from stages.params import GameParams
@@ -84,11 +86,16 @@ def process_noise(dt: float, q: float) -> np.ndarray:
     ])
 
 
+@functools.lru_cache(maxsize=8)
+def _target_motion(dt: float, q: float) -> tuple[np.ndarray, np.ndarray]:
+    """Fᵀ and Lᵀ with L Lᵀ = qQ, cached: they are fixed for a game."""
+    return transition_matrix(dt).T, (np.linalg.cholesky(process_noise(dt, 1.0)) * np.sqrt(q)).T
+
+
 def step_target(x: np.ndarray, noise: np.ndarray, game: GameParams) -> np.ndarray:
     """Target true state (x, y, vx, vy): constant velocity plus process noise w ~ N(0, qQ)."""
-    F = transition_matrix(game.dt)
-    L = np.linalg.cholesky(process_noise(game.dt, 1.0)) * np.sqrt(game.target_process_noise)
-    return x @ F.T + noise @ L.T
+    Ft, Lt = _target_motion(game.dt, game.target_process_noise)
+    return x @ Ft + noise @ Lt
 
 
 def separation(p: np.ndarray, q: np.ndarray) -> np.ndarray:

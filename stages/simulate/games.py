@@ -46,21 +46,26 @@ class FilterpyTracker:
     def P(self) -> np.ndarray:
         return np.stack([kf.P for kf in self.filters])
 
-    def predict(self, mask: np.ndarray | None = None) -> None:
-        for i in self._indices(mask):
+    def predict(self, idx: np.ndarray | slice = slice(None)) -> None:
+        for i in np.arange(len(self.filters))[idx]:
             self.filters[i].predict()
 
-    def update(self, z: np.ndarray, R: np.ndarray, mask: np.ndarray | None = None) -> None:
-        for j, i in enumerate(self._indices(mask)):
+    def update(self, z: np.ndarray, R: np.ndarray, idx: np.ndarray | slice = slice(None)) -> None:
+        for j, i in enumerate(np.arange(len(self.filters))[idx]):
             self.filters[i].update(z[j], R=R[j])
 
-    def _indices(self, mask: np.ndarray | None) -> np.ndarray:
-        n = len(self.filters)
-        return np.arange(n) if mask is None else np.flatnonzero(mask)
+    def permute(self, perm: np.ndarray, n: int) -> None:
+        """Reorder the first ``n`` filters by ``perm``."""
+        self.filters[:n] = [self.filters[i] for i in perm]
 
 
 class PursuitGames:
     """N pursuit games from scenario columns, stepped in lock-step until each ends.
+
+    Internally the live games are kept first (slots ``[0, n_live)``): a game that ends is moved
+    behind them, so each step works on contiguous slices instead of gathering by mask. ``index``
+    maps a slot to the game's position in the scenarios given; the public methods say whether
+    they speak in slots (live games, in slot order) or in scenario order.
 
     Parameters
     ----------
@@ -69,11 +74,16 @@ class PursuitGames:
     tracker : ``"batch"`` (vectorised numpy) or ``"filterpy"`` (one filterpy filter per game).
     """
 
+    _PER_GAME = ("index", "p", "h", "s", "q", "k", "outcome", "returns", "d",
+                 "pursuer_est", "range", "bearing", "z", "R")
+
     def __init__(self, scenarios: dict, game: GameParams, tracker: str = "batch"):
         self.game = game
         cols = {k: np.asarray(scenarios[k]) for k in SCENARIO_STATE}
         self.n = len(cols["seed"])
-        self.noise = noise_blocks(cols["seed"], game)
+        self.n_live = self.n
+        self.index = np.arange(self.n)
+        self.noise = noise_blocks(cols["seed"], game)      # scenario order, never permuted
         self.p = np.stack([cols["pursuer_x"], cols["pursuer_y"]], -1).astype(np.float64)
         self.h = cols["pursuer_heading"].astype(np.float64)
         self.s = cols["pursuer_speed"].astype(np.float64)
@@ -88,71 +98,100 @@ class PursuitGames:
         self.pursuer_est = np.zeros((self.n, 4))
         self.range, self.bearing = np.zeros(self.n), np.zeros(self.n)
         self.z, self.R = np.zeros((self.n, 2)), np.zeros((self.n, 2, 2))
-        self._measure(np.ones(self.n, dtype=bool))
+        self._measure(slice(None), self.noise[:, 0])
         x0, P0 = initial_track(self.z, self.R, game)
         self.tracker = BatchTracker(x0, P0, game) if tracker == "batch" else FilterpyTracker(x0, P0, game)
 
     # -- state ------------------------------------------------------------------------------
     @property
-    def active(self) -> np.ndarray:
-        return self.outcome == dyn.RUNNING
+    def live(self) -> slice:
+        """Slots of the live games."""
+        return slice(0, self.n_live)
 
     @property
-    def t(self) -> np.ndarray:
-        return self.k * self.game.dt
+    def live_index(self) -> np.ndarray:
+        """Scenario positions of the live games, in slot order."""
+        return self.index[: self.n_live]
 
-    def observe(self, kind: ObsKind = "full", idx: np.ndarray | slice = slice(None)) -> np.ndarray:
-        """Observations in physical units: full (18) or no_uncertainty (4), DESIGN.md §2."""
-        x = self.tracker.x[idx]
+    def in_scenario_order(self, values: np.ndarray) -> np.ndarray:
+        """Reorder a per-slot array to the scenarios' order."""
+        out = np.empty_like(values)
+        out[self.index] = values
+        return out
+
+    def observe(self, kind: ObsKind = "full", slots: slice | None = None) -> np.ndarray:
+        """Observations of the games in ``slots`` (default: the live ones, slot order), physical
+        units: full (18) or no_uncertainty (4), DESIGN.md §2."""
+        m = self.live if slots is None else slots
+        x = self.tracker.x[m]
         if kind == "no_uncertainty":
-            return np.concatenate([x[:, :2], self.pursuer_est[idx][:, :2]], axis=-1)
-        return np.concatenate([x, covariance_tril(self.tracker.P[idx]), self.pursuer_est[idx]], axis=-1)
+            return np.concatenate([x[:, :2], self.pursuer_est[m, :2]], axis=-1)
+        return np.concatenate([x, covariance_tril(self.tracker.P[m]), self.pursuer_est[m]], axis=-1)
 
     # -- dynamics ---------------------------------------------------------------------------
-    def _measure(self, m: np.ndarray) -> None:
-        """Measure the games in mask ``m`` with their noise row for the current step."""
-        rows = self.noise[np.flatnonzero(m), self.k[m]]
+    def _measure(self, m: slice, rows: np.ndarray) -> None:
+        """Measure the games in slots ``m`` with their noise ``rows`` for the current step."""
         self.pursuer_est[m] = dyn.pursuer_estimate(self.p[m], dyn.velocity(self.h[m], self.s[m]), rows, self.game)
         self.range[m], self.bearing[m] = dyn.measure(self.p[m], self.q[m, :2], rows, self.game)
         self.z[m], self.R[m] = dyn.convert_measurement(self.range[m], self.bearing[m],
                                                        self.pursuer_est[m, :2], self.game)
 
     def step(self, actions: np.ndarray) -> np.ndarray:
-        """Advance the live games with ``actions`` (N, 2) (rows of ended games are ignored).
+        """Advance the live games with ``actions`` (n_live, 2), in slot order.
 
-        Returns the rewards (N,), 0 for games that had already ended.
+        Returns their rewards (n_live,), in the slot order they had before the step; games that
+        end are then moved behind the live ones.
         """
-        m = self.active
-        rewards = np.zeros(self.n)
-        if not m.any():
-            return rewards
-        act = dyn.check_actions(np.asarray(actions)[m], self.game)
+        m = self.live
+        actions = np.asarray(actions)
+        if actions.shape != (self.n_live, 2):
+            raise ValueError(f"actions must have shape ({self.n_live}, 2) for the live games, got {actions.shape}")
+        if self.n_live == 0:
+            return np.zeros(0)
+        act = dyn.check_actions(actions, self.game)
         self.p[m], self.h[m], self.s[m] = dyn.step_pursuer(self.p[m], self.h[m], self.s[m], act, self.game)
         self.k[m] += 1
-        rows = self.noise[np.flatnonzero(m), self.k[m]]
+        rows = self.noise[self.index[m], self.k[m]]
         self.q[m] = dyn.step_target(self.q[m], rows[:, dyn.NOISE_TARGET], self.game)
-        d_prev = self.d[m]
+        d_prev = self.d[m].copy()
         self.d[m] = dyn.separation(self.p[m], self.q[m, :2])
         self.tracker.predict(m)
-        self._measure(m)
+        self._measure(m, rows)
         self.tracker.update(self.z[m], self.R[m], m)
-        out = dyn.outcome(self.d[m], self.t[m], self.game)
-        rewards[m] = dyn.reward(d_prev, self.d[m], self.t[m], out, self.game)
-        self.returns[m] += rewards[m]
+        t = self.k[m] * self.game.dt
+        out = dyn.outcome(self.d[m], t, self.game)
+        rewards = dyn.reward(d_prev, self.d[m], t, out, self.game)
+        self.returns[m] += rewards
         self.outcome[m] = out
+        self._retire(out != dyn.RUNNING)
         return rewards
 
-    def snapshot(self, idx: np.ndarray) -> dict[str, np.ndarray]:
-        """Per-game state columns for the steps table (true, measured, estimated)."""
-        v = dyn.velocity(self.h[idx], self.s[idx])
-        x, P = self.tracker.x[idx], self.tracker.P[idx]
+    def _retire(self, ended: np.ndarray) -> None:
+        """Move the live games that just ended behind the live ones (stable)."""
+        if not ended.any():
+            return
+        perm = np.concatenate([np.flatnonzero(~ended), np.flatnonzero(ended)])
+        m = self.live
+        for name in self._PER_GAME:
+            arr = getattr(self, name)
+            arr[m] = arr[m][perm]
+        self.tracker.permute(perm, self.n_live)
+        self.n_live -= int(ended.sum())
+
+    def snapshot(self, slots: slice | np.ndarray) -> dict[str, np.ndarray]:
+        """State columns of the games in ``slots`` (true, measured, estimated) for the steps table."""
+        v = dyn.velocity(self.h[slots], self.s[slots])
+        x, P = self.tracker.x[slots], self.tracker.P[slots]
         return {
-            "step": self.k[idx].copy(),
-            "pursuer_x": self.p[idx, 0].copy(), "pursuer_y": self.p[idx, 1].copy(),
+            "step": self.k[slots].copy(),
+            "pursuer_x": self.p[slots, 0].copy(), "pursuer_y": self.p[slots, 1].copy(),
             "pursuer_vx": v[:, 0], "pursuer_vy": v[:, 1],
-            "target_x": self.q[idx, 0].copy(), "target_y": self.q[idx, 1].copy(),
-            "target_vx": self.q[idx, 2].copy(), "target_vy": self.q[idx, 3].copy(),
-            "range_meas": self.range[idx].copy(), "bearing_meas": self.bearing[idx].copy(),
-            "est": x, "cov": covariance_tril(P), "pursuer_est": self.pursuer_est[idx].copy(),
-            "distance": self.d[idx].copy(),
+            "target_x": self.q[slots, 0].copy(), "target_y": self.q[slots, 1].copy(),
+            "target_vx": self.q[slots, 2].copy(), "target_vy": self.q[slots, 3].copy(),
+            "range_meas": self.range[slots].copy(), "bearing_meas": self.bearing[slots].copy(),
+            "est_x": x[:, 0].copy(), "est_y": x[:, 1].copy(), "est_vx": x[:, 2].copy(), "est_vy": x[:, 3].copy(),
+            "cov": covariance_tril(P),
+            "pursuer_est_x": self.pursuer_est[slots, 0].copy(), "pursuer_est_y": self.pursuer_est[slots, 1].copy(),
+            "pursuer_est_vx": self.pursuer_est[slots, 2].copy(), "pursuer_est_vy": self.pursuer_est[slots, 3].copy(),
+            "distance": self.d[slots].copy(),
         }

@@ -43,32 +43,51 @@ def make_filter(x0: np.ndarray, P0: np.ndarray, game: GameParams) -> KalmanFilte
 
 
 class BatchTracker:
-    """N independent Kalman filters with shared F, Q, H; arrays ``x`` (N, 4) and ``P`` (N, 4, 4)."""
+    """N independent Kalman filters with shared F, Q, H; arrays ``x`` (N, 4) and ``P`` (N, 4, 4).
+
+    Written out for H = [I₂ 0] and the constant-velocity F, which avoids numpy's slow stacked
+    4×4 matmuls: predict is two row/column shears, the update uses the closed-form 2×2 inverse
+    and P ← P − K S Kᵀ (equal to filterpy's Joseph form for the optimal gain; symmetrised).
+    """
 
     def __init__(self, x: np.ndarray, P: np.ndarray, game: GameParams):
         self.x = np.array(x, dtype=np.float64)
         self.P = np.array(P, dtype=np.float64)
-        self.F = transition_matrix(game.dt)
+        self.dt = game.dt
         self.Q = process_noise(game.dt, game.target_process_noise)
 
-    def predict(self, mask: np.ndarray | None = None) -> None:
-        """x ← F x; P ← F P Fᵀ + Q (for the games in ``mask``, all by default)."""
-        idx = slice(None) if mask is None else mask
-        self.x[idx] = self.x[idx] @ self.F.T
-        self.P[idx] = self.F @ self.P[idx] @ self.F.T + self.Q
-
-    def update(self, z: np.ndarray, R: np.ndarray, mask: np.ndarray | None = None) -> None:
-        """Kalman update with position measurements z (N, 2) of covariance R (N, 2, 2)."""
-        idx = slice(None) if mask is None else mask
-        x, P = self.x[idx], self.P[idx]
-        y = z - x[:, :2]
-        S = P[:, :2, :2] + R
-        K = P[:, :, :2] @ np.linalg.inv(S)                       # P Hᵀ S⁻¹
-        x = x + np.einsum("nij,nj->ni", K, y)
-        I_KH = np.broadcast_to(np.eye(4), P.shape).copy()
-        I_KH[:, :, :2] -= K
-        P = I_KH @ P @ I_KH.transpose(0, 2, 1) + K @ R @ K.transpose(0, 2, 1)
+    def predict(self, idx: np.ndarray | slice = slice(None)) -> None:
+        """x ← F x; P ← F P Fᵀ + Q for the games in ``idx`` (all by default)."""
+        dt = self.dt
+        x = self.x[idx]
+        x[:, :2] += dt * x[:, 2:]
+        P = self.P[idx]
+        P[:, :2, :] += dt * P[:, 2:, :]          # F P
+        P[:, :, :2] += dt * P[:, :, 2:]          # (F P) Fᵀ
+        P += self.Q
         self.x[idx], self.P[idx] = x, P
+
+    def update(self, z: np.ndarray, R: np.ndarray, idx: np.ndarray | slice = slice(None)) -> None:
+        """Kalman update with position measurements z (n, 2) of covariance R (n, 2, 2)."""
+        x, P = self.x[idx], self.P[idx]
+        PH = P[:, :, :2]                          # P Hᵀ (n, 4, 2)
+        s00 = P[:, 0, 0] + R[:, 0, 0]
+        s01 = P[:, 0, 1] + R[:, 0, 1]
+        s11 = P[:, 1, 1] + R[:, 1, 1]
+        det = s00 * s11 - s01 * s01
+        i00, i01, i11 = s11 / det, -s01 / det, s00 / det
+        K0 = PH[:, :, 0] * i00[:, None] + PH[:, :, 1] * i01[:, None]     # K = P Hᵀ S⁻¹
+        K1 = PH[:, :, 0] * i01[:, None] + PH[:, :, 1] * i11[:, None]
+        y = z - x[:, :2]
+        x = x + K0 * y[:, 0:1] + K1 * y[:, 1:2]
+        P = P - (K0[:, :, None] * PH[:, None, :, 0] + K1[:, :, None] * PH[:, None, :, 1])
+        P = 0.5 * (P + P.transpose(0, 2, 1))
+        self.x[idx], self.P[idx] = x, P
+
+    def permute(self, perm: np.ndarray, n: int) -> None:
+        """Reorder the first ``n`` filters by ``perm``."""
+        self.x[:n] = self.x[:n][perm]
+        self.P[:n] = self.P[:n][perm]
 
 
 def covariance_tril(P: np.ndarray) -> np.ndarray:
