@@ -18,11 +18,46 @@ stages:
       - metrics/simulate_pursuit.json:
           cache: false
 
+  train_pursuit:
+    foreach: [full, no_uncertainty]
+    do:
+      cmd: python -m stages.train.pursuit --variant ${item}
+      deps:
+        - data/simulate/pursuit_train.parquet
+        - stages/train/pursuit.py
+        - stages/train/ddpg.py
+        - stages/train/pursuit_policy.py
+        - stages/record/rollout.py
+        - stages/simulate/env.py
+        - stages/simulate/games.py
+        - stages/simulate/tracker.py
+        - stages/simulate/dynamics.py
+        - stages/simulate/scenarios.py
+        - stages/params.py
+        - stages/artifacts.py
+      params:
+        - simulate.pursuit.game
+        - train.pursuit
+      outs:
+        - data/train/pursuit_${item}.zip
+      metrics:
+        - metrics/train_pursuit_${item}.json:
+            cache: false
+      plots:
+        - plots/train_pursuit/${item}:
+            cache: false
+
   record_pursuit:
     cmd: python -m stages.record.pursuit
     deps:
       - data/simulate/pursuit_test.parquet
+      - data/train/pursuit_full.zip
+      - data/train/pursuit_no_uncertainty.zip
       - stages/record/pursuit.py
+      - stages/record/activations.py
+      - stages/record/hooks.py
+      - stages/train/ddpg.py
+      - stages/train/pursuit_policy.py
       - stages/record/rollout.py
       - stages/record/results.py
       - stages/simulate/baselines.py
@@ -38,6 +73,7 @@ stages:
     outs:
       - data/record/pursuit_games.parquet
       - data/record/pursuit_steps.parquet
+      - data/record/pursuit_activations.parquet
     metrics:
       - metrics/record_pursuit.json:
           cache: false
@@ -45,34 +81,129 @@ stages:
       - plots/record_pursuit:
           cache: false
 
+  simulate_obstacles:
+    cmd: python -m stages.simulate.obstacles
+    deps:
+      - stages/simulate/obstacles.py
+      - stages/simulate/frames.py
+      - stages/simulate/world.py
+      - stages/simulate/camera.py
+      - stages/simulate/lidar.py
+      - stages/simulate/labels.py
+      - stages/params.py
+      - stages/artifacts.py
+    params:
+      - simulate.obstacles
+    outs:
+      - data/simulate/obstacle_frames.parquet
+    metrics:
+      - metrics/simulate_obstacles.json:
+          cache: false
+    plots:
+      - plots/obstacles_contact_sheet.png:
+          cache: false
+
+  train_obstacles:
+    cmd: python -m stages.train.obstacles
+    deps:
+      - data/simulate/obstacle_frames.parquet
+      - stages/train/obstacles.py
+      - stages/train/classifier.py
+      - stages/record/hooks.py
+      - stages/simulate/frames.py
+      - stages/simulate/world.py
+      - stages/simulate/camera.py
+      - stages/simulate/lidar.py
+      - stages/simulate/labels.py
+      - stages/params.py
+      - stages/artifacts.py
+    params:
+      - train.obstacles
+    outs:
+      - data/train/obstacle_classifier.pt
+    metrics:
+      - metrics/train_obstacles.json:
+          cache: false
+      - dvclive/train_obstacles/metrics.json:
+          cache: false
+    plots:
+      - dvclive/train_obstacles/plots:
+          cache: false
+
+  record_obstacles:
+    cmd: python -m stages.record.obstacles
+    deps:
+      - data/simulate/obstacle_frames.parquet
+      - data/train/obstacle_classifier.pt
+      - stages/record/obstacles.py
+      - stages/record/hooks.py
+      - stages/train/classifier.py
+      - stages/simulate/frames.py
+      - stages/simulate/world.py
+      - stages/simulate/camera.py
+      - stages/simulate/lidar.py
+      - stages/simulate/labels.py
+      - stages/params.py
+      - stages/artifacts.py
+    params:
+      - record.obstacles
+    outs:
+      - data/record/obstacle_activations.parquet
+    metrics:
+      - metrics/record_obstacles.json:
+          cache: false
+    plots:
+      - plots/obstacles_accuracy_by_property.csv:
+          cache: false
+
 plots:
   - captures_by_target_speed:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn]
+        plots/record_pursuit/captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
   - cumulative_captures_by_target_speed:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/cumulative_captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn]
+        plots/record_pursuit/cumulative_captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
   - captures_by_initial_distance:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn]
+        plots/record_pursuit/captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
   - cumulative_captures_by_initial_distance:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/cumulative_captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn]
+        plots/record_pursuit/cumulative_captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
   - captures_by_initial_angle:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn]
+        plots/record_pursuit/captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
   - cumulative_captures_by_initial_angle:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/cumulative_captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn]
+        plots/record_pursuit/cumulative_captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
+  - dvclive/train_obstacles/plots/metrics:
+      x: step
+  - obstacles_accuracy_by_property:
+      template: bar_horizontal
+      x: accuracy
+      y:
+        plots/obstacles_accuracy_by_property.csv: group
+  - plots/obstacles_contact_sheet.png
+  - train_pursuit_validation_capture_rate:
+      template: linear
+      x: step
+      y:
+        plots/train_pursuit/full/plots/metrics/val_capture_rate.tsv: val_capture_rate
+        plots/train_pursuit/no_uncertainty/plots/metrics/val_capture_rate.tsv: val_capture_rate
+  - train_pursuit_capture_rate_vs_wall_time:
+      template: linear
+      x: wall_min
+      y:
+        plots/train_pursuit/full/validation.csv: val_capture_rate
+        plots/train_pursuit/no_uncertainty/validation.csv: val_capture_rate

@@ -29,6 +29,88 @@ simulate:
       capture_bonus: 1500.0
       loss_penalty: 1500.0
 
+  # The obstacle world (Chapter 4, DESIGN.md §4). 128 px frames: the AlexNet shape trains at about
+  # 170 frames/s on 2 cores at this size (the seed's 800 px would cost ~40x more per frame).
+  obstacles:
+    seed: 7
+    image_size: 128
+    fovy_deg: 60.0
+    camera_height: 0.6
+    steps_per_path: 20
+    step_length: 0.6
+    start_distance_min: 3.0
+    start_distance_max: 16.0
+    aim_jitter_deg: 25.0
+    heading_noise_deg: 3.0
+    clearance: 1.0
+    fault_fraction: 0.05
+    fault_modes: [ground, sky, tilted, black]
+    sheet_samples: 3
+    property_mix:
+      day: 1.0
+      dusk: 1.0
+      night: 1.0
+      rain: 1.0
+      snow: 1.0
+      lava_ground: 1.0
+      sand_ground: 1.0
+      red_objects: 1.0
+      sensor_noise: 1.0
+      corrupted: 1.0
+    lidar:
+      n_rays: 121
+      height: 0.4
+      max_range: 30.0
+      blocked_distance: 6.0
+    labels:
+      near_range: 10.0
+      side_bearing_deg: 10.0
+      clear_range: 10.0
+      dark_luminance: 0.2
+      shadow_range: 10.0
+      shadow_cos: 0.05
+      building_close_range: 10.0
+      barrier_range: 8.0
+      very_close_range: 3.0
+      close_range: 8.0
+      smooth_range: 10.0
+    effects:
+      noise_sigma: 0.08
+      rain_streaks: 90
+      snow_flakes: 160
+      fog_start: 4.0
+      fog_end: 35.0
+      jpeg_quality: 8
+      corrupt_blocks: 4
+    train:
+      n_paths: 600
+      n_obstacles: 70
+      arena_size: 90.0
+      min_gap: 3.0
+      kinds: [building, jersey_barrier, wall, red_smooth]
+    test:
+      n_paths: 200
+      n_obstacles: 60
+      arena_size: 80.0
+      min_gap: 3.0
+      kinds: [building, jersey_barrier, wall, red_smooth, pole, tree]
+
+train:
+  obstacles:
+    seed: 11
+    epochs: 8
+    max_steps: 0
+    batch_size: 64
+    lr: 2.0e-4
+    weight_decay: 1.0e-4
+    dropout: 0.5
+    channels: [64, 192, 384, 256, 256]
+    hidden: 4096
+    val_fraction: 0.1
+    flip: true
+    eval_batch_size: 256
+    threads: 2
+
 record:
   pursuit:
     batch_size: 5000
@@ -39,3 +121,7 @@ record:
     speed_bins: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
     distance_bins: [0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0]
     angle_bins: 12
+  obstacles:
+    batch_size: 256
+    activation_dtype: float16
+    threads: 2

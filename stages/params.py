@@ -254,6 +254,12 @@ class RecordPursuitParams:
     batch_size: int = spec(5000, ge=1, doc="games simulated at once")
     save_steps: bool = spec(True, doc="write the per-step table (large at full scale)")
     baselines: BaselineParams = spec(BaselineParams(), doc="classical baselines")
+    ddpg_variants: tuple[str, ...] = spec(("full", "no_uncertainty"), choices=("full", "no_uncertainty"),
+                                          doc="trained DDPG variants that play (data/train/pursuit_<v>.zip)")
+    activations_variant: str = spec("full", choices=("full", "no_uncertainty"),
+                                    doc="the DDPG variant whose 702 actor activations are recorded")
+    ddpg_batch_size: int = spec(1000, ge=1, doc="games at once for DDPG (bounds the activations in memory)")
+    gallery_wins: int = spec(17, ge=0, doc="DDPG wins drawn in the trajectories figure (Figure 13)")
     speed_bins: tuple[float, ...] = spec((0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0), ge=0,
                                          doc="bin edges of target speed for the figures (m/s)")
     distance_bins: tuple[float, ...] = spec((0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0), ge=0,
@@ -366,7 +372,7 @@ class ObstacleWorldParams:
     """simulate.obstacles: the MuJoCo obstacle world, its paths, LiDAR truth and labels."""
 
     seed: int = spec(0, ge=0, doc="seed of layouts, paths, properties, faults and image effects")
-    image_size: int = spec(128, ge=32, le=1024, doc="square frame side (px); the seed used 800")
+    image_size: int = spec(128, ge=64, le=1024, doc="square frame side (px; the CNN needs ≥ 64); the seed used 800")
     fovy_deg: float = spec(60.0, gt=10, lt=150, doc="camera field of view (deg), vertical = horizontal")
     camera_height: float = spec(0.6, gt=0, doc="camera height above the ground (m)")
     steps_per_path: int = spec(20, ge=1, doc="frames per path")
@@ -432,3 +438,40 @@ class RecordObstacleParams:
     activation_dtype: str = spec("float16", choices=("float16", "float32"),
                                  doc="storage type of the 4096 penultimate activations")
     threads: int = spec(2, ge=1, doc="torch CPU threads")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPursuitParams:
+    """train.pursuit: SB3 DDPG on the train scenarios (Table 8); one model per variant."""
+
+    seed: int = spec(0, ge=0, doc="seed of SB3, the envs and the noise")
+    total_timesteps: int = spec(150_000, ge=1, doc="env steps of training (the seed: 30,000 episodes)")
+    learning_starts: int = spec(5_000, ge=0, doc="random-action steps before the first update")
+    buffer_size: int = spec(1_000_000, ge=1, doc="replay buffer capacity (transitions)")
+    batch_size: int = spec(64, ge=1, doc="minibatch size (Table 8: 64)")
+    gamma: float = spec(0.99, gt=0, le=1, doc="discount (Table 8: 0.99)")
+    tau: float = spec(0.01, gt=0, le=1, doc="SB3 tau: share of the online weights per update (= 1 − the seed's 0.99)")
+    learning_rate: float = spec(1.0e-3, gt=0, doc="Adam learning rate, actor and critic (SB3 uses one)")
+    hidden: tuple[int, ...] = spec((400, 300), ge=1, doc="hidden layer widths (Table 8: 400 × 300)")
+    batch_norm: bool = spec(True, doc="batch normalisation on the hidden layers (the seed's setting)")
+    obs_transform: str = spec("egocentric", choices=("egocentric", "scaled"),
+                              doc="full variant's input transform (no_uncertainty always uses scaled)")
+    reward: str = spec("closing", choices=("seed", "closing"), doc="reward paid in training")
+    reward_scale: float = spec(1.0e-3, gt=0, doc="rewards are multiplied by this in training")
+    capture_bonus: float = spec(1500.0, doc="training's terminal reward on capture is this minus the time")
+    loss_penalty: float = spec(0.0, doc="training's terminal penalty on a loss (the closing reward "
+                                        "already charges the distance lost, so 0 adds no flee incentive)")
+    noise: str = spec("gaussian", choices=("gaussian", "ornstein_uhlenbeck", "none"),
+                      doc="exploration noise process N (the seed names none)")
+    noise_sigma: float = spec(0.2, ge=0, doc="noise std in normalised action units ([-1, 1])")
+    n_envs: int = spec(4, ge=1, doc="vectorised training envs")
+    train_freq: int = spec(1, ge=1, doc="env steps (per env) between updates")
+    gradient_steps: int = spec(1, ge=-1, doc="gradient steps per update (-1: as many as env steps)")
+    eval_every: int = spec(10_000, ge=1, doc="env steps between validation runs")
+    eval_games: int = spec(300, ge=1, doc="train scenarios held out as the fixed validation set")
+    keep_best: bool = spec(True, doc="keep the checkpoint with the best validation capture rate")
+    torch_threads: int = spec(1, ge=1, doc="torch threads (1 is fastest for this network on CPU)")
+
+    def __post_init__(self) -> None:
+        if len(self.hidden) != 2:
+            raise ParamsError(f"params.yaml: train.pursuit.hidden must list 2 widths, got {list(self.hidden)}")

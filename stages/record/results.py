@@ -105,3 +105,95 @@ def plot_binned(binned: pd.DataFrame, column: str, title: str) -> plt.Figure:
     axes[0].legend(fontsize=7)
     fig.suptitle(title)
     return fig
+
+
+def ddpg_comparisons(games: pd.DataFrame, ddpg: str = "ddpg_full", other: str = "ddpg_no_uncertainty") -> dict:
+    """DDPG's captures as ratios of each baseline's, and full vs no-uncertainty significance.
+
+    Both variants play the same scenarios, so besides Fisher's exact test on the two capture
+    proportions (as the text would) the paired exact McNemar test on the discordant games is given.
+    """
+    from scipy.stats import binomtest, fisher_exact
+
+    wins = {p: games.loc[games["policy"] == p].sort_values("game_id")["outcome"].eq("win").to_numpy()
+            for p in dict.fromkeys(games["policy"])}
+    out: dict = {}
+    if ddpg not in wins:
+        return out
+    out["ratio"] = {p: float(wins[ddpg].sum() / max(w.sum(), 1)) for p, w in wins.items() if p != ddpg}
+    if other in wins:
+        a, b = wins[ddpg], wins[other]
+        _, p_fisher = fisher_exact([[a.sum(), len(a) - a.sum()], [b.sum(), len(b) - b.sum()]], alternative="two-sided")
+        only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
+        p_mcnemar = binomtest(only_a, only_a + only_b, 0.5).pvalue if only_a + only_b else 1.0
+        out["full_vs_no_uncertainty"] = {
+            "captures_full": int(a.sum()), "captures_no_uncertainty": int(b.sum()),
+            "fisher_p": float(p_fisher), "mcnemar_p": float(p_mcnemar),
+            "only_full_wins": only_a, "only_no_uncertainty_wins": only_b,
+        }
+    return out
+
+
+def plot_heatmap(games: pd.DataFrame, policy: str, params: RecordPursuitParams) -> plt.Figure:
+    """Capture rate over initial distance × target speed with the game count per cell (Figure 12)."""
+    g = games[games["policy"] == policy]
+    d_edges, s_edges = bin_edges("initial_distance", params), bin_edges("target_speed", params)
+    di = np.clip(np.digitize(g["initial_distance"], d_edges) - 1, 0, len(d_edges) - 2)
+    si = np.clip(np.digitize(g["target_speed"], s_edges) - 1, 0, len(s_edges) - 2)
+    count = np.zeros((len(s_edges) - 1, len(d_edges) - 1))
+    wins = np.zeros_like(count)
+    np.add.at(count, (si, di), 1)
+    np.add.at(wins, (si, di), (g["outcome"] == "win").to_numpy())
+    rate = np.divide(wins, count, out=np.full_like(wins, np.nan), where=count > 0)
+    fig, ax = plt.subplots(figsize=(7, 5))
+    im = ax.imshow(rate, origin="lower", cmap="viridis", vmin=0, vmax=1, aspect="auto",
+                   extent=(d_edges[0], d_edges[-1], s_edges[0], s_edges[-1]))
+    for i in range(rate.shape[0]):
+        for j in range(rate.shape[1]):
+            x = (d_edges[j] + d_edges[j + 1]) / 2
+            y = (s_edges[i] + s_edges[i + 1]) / 2
+            label = "–" if count[i, j] == 0 else f"{rate[i, j]:.2f}\nn={int(count[i, j])}"
+            ax.text(x, y, label, ha="center", va="center", fontsize=6, color="w")
+    fig.colorbar(im, ax=ax, label="capture rate")
+    ax.set_xlabel(CONDITION_LABELS["initial_distance"])
+    ax.set_ylabel(CONDITION_LABELS["target_speed"])
+    ax.set_title(f"{policy}: capture rate by distance × speed (Figure 12)")
+    return fig
+
+
+def plot_pair_by_distance(binned: pd.DataFrame, a: str, b: str) -> plt.Figure:
+    """Two policies' captures by initial distance (Figure 11: full vs no uncertainty)."""
+    fig, ax = plt.subplots(figsize=(6, 4))
+    width = (binned["bin_high"] - binned["bin_low"]).to_numpy() * 0.4
+    ax.bar(binned["bin_mid"] - width / 2, binned[a], width, label=a)
+    ax.bar(binned["bin_mid"] + width / 2, binned[b], width, label=b)
+    ax.plot(binned["bin_mid"], binned["capturable"], "k--", label="capturable (bound)")
+    ax.set_xlabel(CONDITION_LABELS["initial_distance"])
+    ax.set_ylabel("captures")
+    ax.legend(fontsize=7)
+    ax.set_title("Full vs no-uncertainty observation (Figure 11)")
+    return fig
+
+
+def plot_trajectories(steps: pd.DataFrame, game_ids: list[int], game_params, title: str) -> plt.Figure:
+    """A grid of game trajectories from a steps table (Figure 13)."""
+    from stages.simulate.render import draw_game
+
+    n = max(len(game_ids), 1)
+    cols = min(6, n)
+    rows = int(np.ceil(n / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(2.6 * cols, 2.6 * rows), squeeze=False)
+    for ax in axes.ravel():
+        ax.axis("off")
+    for ax, gid in zip(axes.ravel(), game_ids):
+        track = steps[steps["game_id"] == gid]
+        ax.axis("on")
+        draw_game(ax, {k: np.stack(track[k].to_numpy()) if k == "cov" else track[k].to_numpy()
+                       for k in ("pursuer_x", "pursuer_y", "target_x", "target_y", "est_x", "est_y", "cov")},
+                  game_params, title=f"game {gid}: {int(track['step'].max())} s")
+        ax.tick_params(labelsize=5)
+        ax.xaxis.label.set_size(6)
+        ax.yaxis.label.set_size(6)
+    fig.suptitle(title)
+    fig.tight_layout()
+    return fig

@@ -48,8 +48,8 @@ STEPS_SCHEMA = Schema("pursuit_steps", 1, pa.schema(
     + [(c, pa.float32()) for c in _F32_STEP_COLUMNS[14:]]
 ))
 
-# Called once per decision with (game indices within the batch, observations, actions).
-StepObserver = Callable[[np.ndarray, np.ndarray, np.ndarray], None]
+# Called once per decision with (game ids, steps, observations, actions) of the live games.
+StepObserver = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], None]
 
 
 @dataclass
@@ -95,7 +95,7 @@ def play_games(policy: Policy, scenarios: dict[str, np.ndarray], game: GameParam
             obs = games.observe(policy.obs_kind)
             act = dyn.check_actions(policy.act(obs), game)
             if observer is not None:
-                observer(live + lo, obs, act)
+                observer(ids[live], games.k[games.live].copy(), obs, act)
             snap = games.snapshot(games.live) if record_steps else None
             rewards = games.step(act)
             if record_steps:

@@ -354,8 +354,9 @@ def build_mjcf(layout: Layout, prop: str, params: ObstacleWorldParams) -> str:
   <compiler angle="degree"/>
   <statistic extent="1" center="0 0 0"/>
   <visual>
+    <!-- no shadow map, no multisampling, coarser spheres: 2-3x faster on llvmpipe at 128 px -->
     <global offwidth="{size}" offheight="{size}" fovy="{params.fovy_deg}"/>
-    <quality shadowsize="0"/>
+    <quality shadowsize="0" offsamples="0" numslices="16" numstacks="10"/>
     <headlight ambient="{a} {a} {a}" diffuse="0 0 0" specular="0 0 0"/>
     {fog}
   </visual>

@@ -1,0 +1,105 @@
+"""Stage record_obstacles: the classifier over every frame (train, test and faults), with behaviours.
+
+Reads data/simulate/obstacle_frames.parquet, data/train/obstacle_classifier.pt and params.yaml
+``record.obstacles``; writes data/record/obstacle_activations.parquet (p(blocked), prediction,
+correctness and the 4096 post-ReLU penultimate activations per frame),
+metrics/record_obstacles.json (accuracy per world, property and fault mode) and
+plots/obstacles_accuracy_by_property.csv.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import torch
+
+from stages import artifacts
+from stages.params import RecordObstacleParams, load_params, to_dict
+from stages.simulate.camera import decode_png
+from stages.simulate.frames import FRAMES_SCHEMA
+from stages.train.classifier import PENULTIMATE, infer_with_activations, load_model, to_tensor
+
+log = logging.getLogger(__name__)
+
+FRAMES = "simulate/obstacle_frames"
+MODEL = artifacts.DATA_DIR / "train" / "obstacle_classifier.pt"
+ACTIVATIONS = "record/obstacle_activations"
+ACCURACY_CSV = artifacts.PLOTS_DIR / "obstacles_accuracy_by_property.csv"
+META = ["frame_id", "world", "path", "step", "property", "fault", "fault_mode", "blocked"]
+
+
+def activation_schema(width: int, dtype: str) -> artifacts.Schema:
+    """Schema of the recorded behaviours: one fixed-size list of ``width`` activations per frame."""
+    value = pa.float16() if dtype == "float16" else pa.float32()
+    fields = [f for f in FRAMES_SCHEMA.arrow if f.name in META]
+    return artifacts.Schema("obstacle_activations", 1, pa.schema([
+        *fields,
+        pa.field("p_blocked", pa.float32(), nullable=False),
+        pa.field("predicted_blocked", pa.bool_(), nullable=False),
+        pa.field("correct", pa.bool_(), nullable=False),
+        pa.field("activations", pa.list_(value, width), nullable=False),
+    ]))
+
+
+def accuracy_table(meta: pd.DataFrame) -> pd.DataFrame:
+    """Accuracy per world and property (healthy frames) and per world and fault mode."""
+    healthy = meta[~meta["fault"]].groupby(["world", "property"])["correct"].agg(["mean", "size"])
+    faults = meta[meta["fault"]].groupby(["world", "fault_mode"])["correct"].agg(["mean", "size"])
+    faults.index = faults.index.set_names(["world", "property"])
+    faults = faults.rename(index=lambda v: f"fault_{v}" if v in ("ground", "sky", "tilted", "black") else v)
+    out = pd.concat([healthy, faults]).reset_index().rename(columns={"mean": "accuracy", "size": "frames"})
+    out["accuracy"] = out["accuracy"].round(4)
+    out.insert(0, "group", out["world"] + " " + out["property"])
+    return out
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    params = load_params(RecordObstacleParams, "record.obstacles")
+    torch.set_num_threads(params.threads)
+    model = load_model(MODEL)
+    pf = artifacts.read(FRAMES, FRAMES_SCHEMA, columns=META + ["png"])
+    width = model.config["hidden"]
+    schema = activation_schema(width, params.activation_dtype)
+    np_dtype = np.float16 if params.activation_dtype == "float16" else np.float32
+    metas, zero_share = [], []
+    start = time.perf_counter()
+    with artifacts.table_writer(artifacts.artifact_path(ACTIVATIONS), schema, to_dict(params)) as writer:
+        for lo in range(0, pf.num_rows, params.batch_size):
+            batch = pf.slice(lo, params.batch_size)
+            images = to_tensor(np.stack([decode_png(b) for b in batch.column("png").to_pylist()]))
+            p, a = infer_with_activations(model, images, params.batch_size, PENULTIMATE)
+            zero_share.append(float((a == 0).mean()))
+            meta = batch.select(META).to_pandas()
+            meta["p_blocked"] = p.astype(np.float32)
+            meta["predicted_blocked"] = p >= 0.5
+            meta["correct"] = meta["predicted_blocked"] == meta["blocked"]
+            values = pa.array(a.astype(np_dtype).reshape(-1))
+            cols = {c: pa.array(meta[c].to_numpy(), type=schema.arrow.field(c).type) for c in meta.columns}
+            cols["activations"] = pa.FixedSizeListArray.from_arrays(values, width)
+            writer.write_table(pa.table([cols[f.name] for f in schema.arrow], schema=writer.schema))
+            metas.append(meta)
+    seconds = time.perf_counter() - start
+    meta = pd.concat(metas, ignore_index=True)
+    table = accuracy_table(meta)
+    artifacts.write_csv(table, ACCURACY_CSV)
+    healthy = meta[~meta["fault"]]
+    metrics = {
+        "frames": int(len(meta)),
+        "accuracy": {w: round(float(g["correct"].mean()), 4) for w, g in healthy.groupby("world")},
+        "fault_accuracy": round(float(meta[meta["fault"]]["correct"].mean()), 4) if meta["fault"].any() else None,
+        "accuracy_by_property": {f"{r.world}.{r.property}": r.accuracy for r in table.itertuples()},
+        "activation_width": width,
+        "activation_dtype": params.activation_dtype,
+        "activation_zero_share": round(float(np.mean(zero_share)), 4),
+        "activations_file_mb": round(artifacts.artifact_path(ACTIVATIONS).stat().st_size / 2**20, 1),
+        "inference_images_per_second": round(len(meta) / seconds, 1),
+    }
+    artifacts.write_metrics("record_obstacles", metrics)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,193 @@
+"""Train SB3 DDPG on the pursuit game, with validation captures logged against wall time.
+
+Pure over in-memory scenarios: the stage entry (``stages.train.pursuit``) reads and writes files.
+"""
+from __future__ import annotations
+
+import dataclasses
+import logging
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3 import DDPG
+from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.env_util import make_vec_env
+from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
+from stable_baselines3.common.vec_env import DummyVecEnv
+
+from stages.params import GameParams, TrainPursuitParams
+from stages.record.rollout import play_games
+from stages.simulate.env import PursuitEnv
+from stages.simulate.games import OBS_DIM, ObsKind
+from stages.train.pursuit_policy import PursuitFeatures, PursuitPolicy
+
+log = logging.getLogger(__name__)
+
+VARIANT_OBS: dict[str, ObsKind] = {"full": "full", "no_uncertainty": "no_uncertainty"}
+
+
+class ModelFileError(ValueError):
+    """A saved policy cannot be used: corrupt, not an SB3 zip, or for another observation size."""
+
+
+@dataclass
+class DDPGPolicy:
+    """The policy interface of the baselines over an SB3 DDPG model (deterministic actor)."""
+
+    name: str
+    model: DDPG
+    obs_kind: ObsKind
+
+    @property
+    def actor(self) -> th.nn.Module:
+        return self.model.policy.actor
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        self.actor.set_training_mode(False)
+        with th.no_grad():
+            scaled = self.actor(th.as_tensor(obs, dtype=th.float32)).numpy()
+        return self.model.policy.unscale_action(scaled).astype(np.float64)
+
+
+def split_validation(scenarios: dict[str, np.ndarray], n_val: int) -> tuple[dict, dict]:
+    """The first ``n_val`` train scenarios become the fixed validation set; the rest train."""
+    n = len(scenarios["seed"])
+    if n_val >= n:
+        raise ValueError(f"train.pursuit.eval_games ({n_val}) must be < the train scenarios ({n})")
+    val = {k: np.asarray(v)[:n_val] for k, v in scenarios.items()}
+    train = {k: np.asarray(v)[n_val:] for k, v in scenarios.items()}
+    return train, val
+
+
+def _action_noise(params: TrainPursuitParams, n_envs: int) -> Any:
+    if params.noise == "none" or params.noise_sigma == 0:
+        return None
+    cls = NormalActionNoise if params.noise == "gaussian" else OrnsteinUhlenbeckActionNoise
+    base = cls(mean=np.zeros(2), sigma=params.noise_sigma * np.ones(2))
+    return VectorizedActionNoise(base, n_envs) if n_envs > 1 else base
+
+
+def make_model(params: TrainPursuitParams, game: GameParams, obs_kind: ObsKind,
+               train_scenarios: dict[str, np.ndarray]) -> DDPG:
+    """DDPG with the Table 8 policy on ``n_envs`` envs over the train scenarios."""
+    train_game = dataclasses.replace(game, reward=params.reward, capture_bonus=params.capture_bonus,
+                                     loss_penalty=params.loss_penalty)
+    scale = params.reward_scale
+
+    def make_env() -> gym.Env:
+        env = PursuitEnv(game=train_game, obs_kind=obs_kind, scenarios=train_scenarios)
+        return gym.wrappers.TransformReward(env, lambda r: r * scale)
+
+    env = make_vec_env(make_env, n_envs=params.n_envs, seed=params.seed, vec_env_cls=DummyVecEnv)
+    transform = params.obs_transform if obs_kind == "full" else "scaled"
+    return DDPG(
+        PursuitPolicy, env,
+        learning_rate=params.learning_rate, buffer_size=params.buffer_size,
+        learning_starts=params.learning_starts, batch_size=params.batch_size, tau=params.tau,
+        gamma=params.gamma, train_freq=(params.train_freq, "step"), gradient_steps=params.gradient_steps,
+        action_noise=_action_noise(params, params.n_envs),
+        policy_kwargs={"net_arch": list(params.hidden), "batch_norm": params.batch_norm,
+                       "features_extractor_class": PursuitFeatures,
+                       "features_extractor_kwargs": {"transform": transform}},
+        seed=params.seed, device="cpu", verbose=0,
+    )
+
+
+@dataclass
+class TrainingLog:
+    """Validation curve: one row per evaluation."""
+
+    rows: list[dict[str, float]] = field(default_factory=list)
+    best_capture_rate: float = -1.0
+    best_step: int = 0
+    best_state: dict[str, Any] | None = None
+
+
+class ValidationCallback(BaseCallback):
+    """Every ``every`` env steps: captures on the fixed validation games (batched simulator),
+    mean recent training return, wall time; keeps the best policy's weights."""
+
+    def __init__(self, val: dict[str, np.ndarray], game: GameParams, obs_kind: ObsKind, every: int,
+                 keep_best: bool, on_eval: Callable[[dict[str, float]], None] | None = None,
+                 progress: Callable[[int], None] | None = None):
+        super().__init__()
+        self.val, self.game, self.obs_kind, self.every = val, game, obs_kind, every
+        self.keep_best, self.on_eval, self.progress = keep_best, on_eval, progress
+        self.log = TrainingLog()
+        self.returns: list[float] = []
+        self.t0 = time.perf_counter()
+        self._next = every
+        self._last_steps = 0
+
+    def _on_step(self) -> bool:
+        for info in self.locals.get("infos", []):
+            if "episode" in info:
+                self.returns.append(info["episode"]["r"])
+        if self.progress is not None:
+            self.progress(self.num_timesteps - self._last_steps)
+            self._last_steps = self.num_timesteps
+        if self.num_timesteps >= self._next:
+            self._next += self.every
+            self.evaluate()
+        return True
+
+    def _on_training_end(self) -> None:
+        if not self.log.rows or self.log.rows[-1]["step"] != self.num_timesteps:
+            self.evaluate()
+
+    def evaluate(self) -> None:
+        policy = DDPGPolicy("val", self.model, self.obs_kind)
+        games = play_games(policy, self.val, self.game, record_steps=False).games
+        rate = float((games["outcome"] == "win").mean())
+        row = {"step": self.num_timesteps, "wall_min": (time.perf_counter() - self.t0) / 60,
+               "val_capture_rate": rate, "val_captures": int((games["outcome"] == "win").sum()),
+               "train_return": float(np.mean(self.returns[-100:])) if self.returns else float("nan"),
+               "updates": int(self.model._n_updates)}
+        self.log.rows.append(row)
+        if rate > self.log.best_capture_rate:
+            self.log.best_capture_rate, self.log.best_step = rate, self.num_timesteps
+            if self.keep_best:
+                self.log.best_state = {k: v.clone() for k, v in self.model.policy.state_dict().items()}
+        log.info("step %d (%.1f min): validation capture rate %.3f", row["step"], row["wall_min"], rate)
+        if self.on_eval is not None:
+            self.on_eval(row)
+
+
+def train_ddpg(params: TrainPursuitParams, game: GameParams, variant: str, scenarios: dict[str, np.ndarray],
+               on_eval: Callable[[dict[str, float]], None] | None = None,
+               progress: Callable[[int], None] | None = None) -> tuple[DDPG, TrainingLog]:
+    """Train one variant; returns the model (best validation weights if ``keep_best``) and its log."""
+    th.set_num_threads(params.torch_threads)
+    obs_kind = VARIANT_OBS[variant]
+    train, val = split_validation(scenarios, params.eval_games)
+    model = make_model(params, game, obs_kind, train)
+    callback = ValidationCallback(val, game, obs_kind, params.eval_every, params.keep_best, on_eval, progress)
+    model.learn(total_timesteps=params.total_timesteps, callback=callback)
+    if params.keep_best and callback.log.best_state is not None:
+        model.policy.load_state_dict(callback.log.best_state)
+    return model, callback.log
+
+
+def load_policy(path: Path, name: str, obs_kind: ObsKind) -> DDPGPolicy:
+    """Load a saved DDPG zip; a clear error names the file if it is corrupt or for another
+    observation size."""
+    path = Path(path)
+    if not path.exists():
+        raise ModelFileError(f"{path}: model file not found (run the train stage: dvc repro)")
+    if not zipfile.is_zipfile(path):
+        raise ModelFileError(f"{path}: not an SB3 model zip (corrupt or wrong file)")
+    try:
+        model = DDPG.load(path, device="cpu", custom_objects={"policy_class": PursuitPolicy})
+    except Exception as exc:  # SB3 raises many kinds on a damaged zip
+        raise ModelFileError(f"{path}: cannot load the SB3 model ({type(exc).__name__}: {exc})") from None
+    got = model.observation_space.shape[0]
+    if got != OBS_DIM[obs_kind]:
+        raise ModelFileError(f"{path}: model takes {got}-d observations, the {obs_kind!r} policy needs "
+                             f"{OBS_DIM[obs_kind]}-d")
+    return DDPGPolicy(name, model, obs_kind)

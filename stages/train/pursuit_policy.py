@@ -1,0 +1,137 @@
+"""The DDPG pursuit policy of Table 8 for SB3: 400×300 MLPs, ReLU hidden layers, tanh actor output,
+batch normalisation on the hidden layers (a switch), and a fixed observation transform.
+
+SB3's ``TD3Policy`` (which DDPG uses) has no batch-norm switch, so the actor and critic are
+rebuilt here with named layers. SB3 already puts the online networks in train mode for gradient
+steps and in eval mode for acting, keeps the targets in eval mode and copies their BN running
+statistics (``running_*``) after each update.
+
+The observation transform runs inside the networks (features extractor), so the env stays in
+physical units and the 702 recorded activations are what the actor computes after it.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import torch as th
+from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
+from stable_baselines3.td3.policies import Actor, TD3Policy
+from stable_baselines3.common.policies import ContinuousCritic
+from torch import nn
+
+# Hooked layers of the actor: 400 + 300 post-ReLU, 2 post-tanh = 702 activations (Figure 15).
+ACTIVATION_LAYERS = ("mu.relu1", "mu.relu2", "mu.tanh")
+ACTIVATION_DIM = 702
+
+# Physical scales for the network's inputs (m, m/s, m²).
+POS_SCALE, SPEED_SCALE, RANGE_SCALE = 1200.0, 8.0, 1000.0
+
+
+class PursuitFeatures(BaseFeaturesExtractor):
+    """Fixed (parameter-free) transform of the physical observation.
+
+    ``egocentric`` (full obs only): the target's position and velocity relative to the pursuer
+    in the pursuer's heading frame (heading = direction of its estimated velocity), the pursuer's
+    speed, the range, and the 10 covariance entries on a signed log scale: 16 features.
+    ``scaled``: the raw observation divided by fixed physical scales (covariance on a signed log
+    scale).
+    """
+
+    def __init__(self, observation_space: gym.spaces.Box, transform: str = "egocentric"):
+        obs_dim = observation_space.shape[0]
+        if transform == "egocentric" and obs_dim != 18:
+            raise ValueError(f"the egocentric transform needs the 18-d observation, got {obs_dim}-d")
+        if transform not in ("egocentric", "scaled"):
+            raise ValueError(f"transform must be 'egocentric' or 'scaled', got {transform!r}")
+        super().__init__(observation_space, features_dim=16 if transform == "egocentric" else obs_dim)
+        self.transform = transform
+        self.obs_dim = obs_dim
+
+    @staticmethod
+    def _signed_log(x: th.Tensor) -> th.Tensor:
+        return th.sign(x) * th.log1p(x.abs()) / 10.0
+
+    def forward(self, obs: th.Tensor) -> th.Tensor:
+        if self.transform == "scaled":
+            if self.obs_dim == 4:
+                return obs / POS_SCALE
+            return th.cat([obs[:, 0:2] / POS_SCALE, obs[:, 2:4] / SPEED_SCALE, self._signed_log(obs[:, 4:14]),
+                           obs[:, 14:16] / POS_SCALE, obs[:, 16:18] / SPEED_SCALE], dim=1)
+        rel = obs[:, 0:2] - obs[:, 14:16]
+        u = obs[:, 16:18]
+        speed = th.linalg.vector_norm(u, dim=1, keepdim=True)
+        c, s = (u / speed.clamp_min(1e-6)).unbind(1)
+        c = th.where(speed[:, 0] > 1e-6, c, th.ones_like(c))
+        s = th.where(speed[:, 0] > 1e-6, s, th.zeros_like(s))
+
+        def body(v: th.Tensor) -> th.Tensor:  # rotate world → pursuer heading frame
+            return th.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], dim=1)
+
+        rng = th.linalg.vector_norm(rel, dim=1, keepdim=True)
+        return th.cat([body(rel) / RANGE_SCALE, body(obs[:, 2:4]) / SPEED_SCALE, speed / 2.0,
+                       rng / RANGE_SCALE, self._signed_log(obs[:, 4:14])], dim=1)
+
+
+def mlp(in_dim: int, out_dim: int, hidden: tuple[int, int], batch_norm: bool, squash: bool) -> nn.Sequential:
+    """Linear–[BN]–ReLU–Linear–[BN]–ReLU–Linear[–tanh] with named layers (hooks address them)."""
+    h1, h2 = hidden
+    layers: list[tuple[str, nn.Module]] = [
+        ("fc1", nn.Linear(in_dim, h1)), ("bn1", nn.BatchNorm1d(h1) if batch_norm else nn.Identity()),
+        ("relu1", nn.ReLU()),
+        ("fc2", nn.Linear(h1, h2)), ("bn2", nn.BatchNorm1d(h2) if batch_norm else nn.Identity()),
+        ("relu2", nn.ReLU()),
+        ("out", nn.Linear(h2, out_dim)),
+    ]
+    if squash:
+        layers.append(("tanh", nn.Tanh()))
+    return nn.Sequential(OrderedDict(layers))
+
+
+class PursuitActor(Actor):
+    """SB3 Actor whose ``mu`` is :func:`mlp` (optionally batch-normalised)."""
+
+    def __init__(self, *args: Any, batch_norm: bool = True, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        self.batch_norm = batch_norm
+        hidden = tuple(self.net_arch)
+        self.mu = mlp(self.features_dim, int(np.prod(self.action_space.shape)), hidden, batch_norm, squash=True)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "batch_norm": self.batch_norm}
+
+
+class PursuitCritic(ContinuousCritic):
+    """SB3 ContinuousCritic whose Q-networks are :func:`mlp` on [features, action]."""
+
+    def __init__(self, *args: Any, batch_norm: bool = True, **kwargs: Any):
+        super().__init__(*args, **kwargs)
+        net_arch = kwargs.get("net_arch", args[2] if len(args) > 2 else None)
+        features_dim = kwargs.get("features_dim", args[4] if len(args) > 4 else None)
+        action_dim = int(np.prod(self.action_space.shape))
+        self.q_networks = []
+        for idx in range(self.n_critics):
+            q_net = mlp(features_dim + action_dim, 1, tuple(net_arch), batch_norm, squash=False)
+            self.add_module(f"qf{idx}", q_net)
+            self.q_networks.append(q_net)
+
+
+class PursuitPolicy(TD3Policy):
+    """TD3Policy (used by SB3's DDPG) with the BN-switchable actor and critic above."""
+
+    def __init__(self, *args: Any, batch_norm: bool = True, **kwargs: Any):
+        self.batch_norm = batch_norm
+        super().__init__(*args, **kwargs)
+
+    def make_actor(self, features_extractor: BaseFeaturesExtractor | None = None) -> PursuitActor:
+        kwargs = self._update_features_extractor(self.actor_kwargs, features_extractor)
+        return PursuitActor(**kwargs, batch_norm=self.batch_norm).to(self.device)
+
+    def make_critic(self, features_extractor: BaseFeaturesExtractor | None = None) -> PursuitCritic:
+        kwargs = self._update_features_extractor(self.critic_kwargs, features_extractor)
+        return PursuitCritic(**kwargs, batch_norm=self.batch_norm).to(self.device)
+
+    def _get_constructor_parameters(self) -> dict[str, Any]:
+        return {**super()._get_constructor_parameters(), "batch_norm": self.batch_norm}
