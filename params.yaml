@@ -96,6 +96,33 @@ simulate:
       kinds: [building, jersey_barrier, wall, red_smooth, pole, tree]
 
 train:
+  # DDPG pursuit policy (Table 8), both variants (full, no_uncertainty) from one stage definition.
+  pursuit:
+    seed: 3
+    total_timesteps: 150000
+    learning_starts: 5000
+    buffer_size: 1000000
+    batch_size: 64
+    gamma: 0.99
+    tau: 0.01
+    learning_rate: 1.0e-3
+    hidden: [400, 300]
+    batch_norm: true
+    obs_transform: egocentric
+    reward: closing
+    reward_scale: 1.0e-3
+    capture_bonus: 1500.0
+    loss_penalty: 0.0
+    noise: gaussian
+    noise_sigma: 0.2
+    n_envs: 4
+    train_freq: 1
+    gradient_steps: 1
+    eval_every: 10000
+    eval_games: 300
+    keep_best: true
+    torch_threads: 1
+
   obstacles:
     seed: 11
     epochs: 8
@@ -121,6 +148,10 @@ record:
     speed_bins: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
     distance_bins: [0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0]
     angle_bins: 12
+    ddpg_variants: [full, no_uncertainty]
+    activations_variant: full
+    ddpg_batch_size: 1000
+    gallery_wins: 17
   obstacles:
     batch_size: 256
     activation_dtype: float16

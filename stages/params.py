@@ -12,6 +12,7 @@ import typing
 from pathlib import Path
 from typing import Any, Literal, TypeVar, get_args, get_origin, get_type_hints
 
+import numpy as np
 import yaml
 
 T = TypeVar("T")
@@ -224,6 +225,14 @@ class PursuitScenarioParams:
     game: GameParams = spec(GameParams(), doc="game dynamics (Table 5)")
 
     def __post_init__(self) -> None:
+        g = self.game
+        if g.capture_radius >= g.max_separation:
+            raise ParamsError("params.yaml: simulate.pursuit.game.capture_radius must be < max_separation "
+                              f"({g.max_separation}), got {g.capture_radius}")
+        if g.arena_size * np.sqrt(2) <= g.capture_radius:
+            raise ParamsError("params.yaml: simulate.pursuit.game.arena_size must exceed capture_radius/√2 "
+                              f"({g.capture_radius / np.sqrt(2):.1f}) so a start outside capture exists, "
+                              f"got {g.arena_size}")
         if self.pursuer_initial_speed_high > self.game.pursuer_max_speed:
             raise ParamsError(
                 "params.yaml: simulate.pursuit.pursuer_initial_speed_high must be ≤ "
@@ -446,10 +455,14 @@ class TrainPursuitParams:
 
     seed: int = spec(0, ge=0, doc="seed of SB3, the envs and the noise")
     total_timesteps: int = spec(150_000, ge=1, doc="env steps of training (the seed: 30,000 episodes)")
-    learning_starts: int = spec(5_000, ge=0, doc="random-action steps before the first update")
+    learning_starts: int = spec(5_000, ge=0, doc="warm-up env steps before the first update")
+    warmup_policy: str = spec("random", choices=("random", "bearing", "bearing_full_speed", "intercept", "pn"),
+                              doc="who acts in the warm-up: uniform random actions (SB3's default) or a "
+                                  "guidance law plus the exploration noise")
     buffer_size: int = spec(1_000_000, ge=1, doc="replay buffer capacity (transitions)")
     batch_size: int = spec(64, ge=1, doc="minibatch size (Table 8: 64)")
     gamma: float = spec(0.99, gt=0, le=1, doc="discount (Table 8: 0.99)")
+    n_steps: int = spec(1, ge=1, doc="n-step returns in the critic's target (SB3 NStepReplayBuffer; 1 = the seed's)")
     tau: float = spec(0.01, gt=0, le=1, doc="SB3 tau: share of the online weights per update (= 1 − the seed's 0.99)")
     learning_rate: float = spec(1.0e-3, gt=0, doc="Adam learning rate, actor and critic (SB3 uses one)")
     hidden: tuple[int, ...] = spec((400, 300), ge=1, doc="hidden layer widths (Table 8: 400 × 300)")

@@ -63,7 +63,8 @@ class PursuitEnv(gym.Env):
                  scenario_params: PursuitScenarioParams | None = None,
                  render_mode: str | None = None):
         self.game = game or (scenario_params.game if scenario_params else GameParams())
-        self.scenario_params = scenario_params or PursuitScenarioParams(game=self.game)
+        self.scenario_params = scenario_params or PursuitScenarioParams(
+            game=self.game, pursuer_initial_speed_high=self.game.pursuer_max_speed)
         if obs_kind not in OBS_DIM:
             raise ValueError(f"obs_kind must be one of {sorted(OBS_DIM)}, got {obs_kind!r}")
         self.obs_kind = obs_kind

@@ -110,8 +110,8 @@ class PursuitGames:
 
     @property
     def live_index(self) -> np.ndarray:
-        """Scenario positions of the live games, in slot order."""
-        return self.index[: self.n_live]
+        """Scenario positions of the live games, in slot order (a copy: ``step`` reorders slots)."""
+        return self.index[: self.n_live].copy()
 
     def in_scenario_order(self, values: np.ndarray) -> np.ndarray:
         """Reorder a per-slot array to the scenarios' order."""

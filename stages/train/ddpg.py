@@ -21,8 +21,9 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from stages.params import GameParams, TrainPursuitParams
+from stages.params import BaselineParams, GameParams, TrainPursuitParams
 from stages.record.rollout import play_games
+from stages.simulate.baselines import make_baselines
 from stages.simulate.env import PursuitEnv
 from stages.simulate.games import OBS_DIM, ObsKind
 from stages.train.pursuit_policy import PursuitFeatures, PursuitPolicy
@@ -53,6 +54,31 @@ class DDPGPolicy:
         with th.no_grad():
             scaled = self.actor(th.as_tensor(obs, dtype=th.float32)).numpy()
         return self.model.policy.unscale_action(scaled).astype(np.float64)
+
+
+class GuidedDDPG(DDPG):
+    """SB3 DDPG whose warm-up steps (``learning_starts``) follow a guidance law plus the usual
+    exploration noise, instead of uniform random actions.
+
+    DDPG is off-policy, so these transitions are ordinary replay data; they seed the buffer with
+    captures, which random actions by a 4×-slower pursuer almost never make. The law reads the full
+    Kalman observation from the envs themselves, so both variants get the same warm-up whatever
+    their own observation is. Everything after the warm-up is plain DDPG.
+    """
+
+    warmup_policy: Any = None
+
+    def _excluded_save_params(self) -> list[str]:
+        return [*super()._excluded_save_params(), "warmup_policy"]
+
+    def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
+        if self.warmup_policy is None or self.num_timesteps >= learning_starts:
+            return super()._sample_action(learning_starts, action_noise, n_envs)
+        obs = np.concatenate([e.unwrapped.games.observe("full", slice(0, 1)) for e in self.env.envs])
+        scaled = self.policy.scale_action(self.warmup_policy.act(obs))
+        if action_noise is not None:
+            scaled = np.clip(scaled + action_noise(), -1, 1)
+        return self.policy.unscale_action(scaled), scaled
 
 
 def split_validation(scenarios: dict[str, np.ndarray], n_val: int) -> tuple[dict, dict]:
@@ -86,17 +112,20 @@ def make_model(params: TrainPursuitParams, game: GameParams, obs_kind: ObsKind,
 
     env = make_vec_env(make_env, n_envs=params.n_envs, seed=params.seed, vec_env_cls=DummyVecEnv)
     transform = params.obs_transform if obs_kind == "full" else "scaled"
-    return DDPG(
+    model = GuidedDDPG(
         PursuitPolicy, env,
         learning_rate=params.learning_rate, buffer_size=params.buffer_size,
         learning_starts=params.learning_starts, batch_size=params.batch_size, tau=params.tau,
-        gamma=params.gamma, train_freq=(params.train_freq, "step"), gradient_steps=params.gradient_steps,
+        gamma=params.gamma, n_steps=params.n_steps, train_freq=(params.train_freq, "step"), gradient_steps=params.gradient_steps,
         action_noise=_action_noise(params, params.n_envs),
         policy_kwargs={"net_arch": list(params.hidden), "batch_norm": params.batch_norm,
                        "features_extractor_class": PursuitFeatures,
                        "features_extractor_kwargs": {"transform": transform}},
         seed=params.seed, device="cpu", verbose=0,
     )
+    if params.warmup_policy != "random":
+        model.warmup_policy = make_baselines(BaselineParams(policies=(params.warmup_policy,)), game)[0]
+    return model
 
 
 @dataclass

@@ -170,9 +170,6 @@ def test_render_rgb_array(scenario_params):
     assert frame.std() > 0
 
 
-@pytest.mark.xfail(strict=True, raises=ParamsError, reason="PursuitEnv(game=...) builds PursuitScenarioParams(game=game) with the "
-                   "default pursuer_initial_speed_high = 2.0, which its own check rejects when "
-                   "game.pursuer_max_speed < 2 (env.py, __init__)")
 def test_env_accepts_a_slower_pursuer():
     env = PursuitEnv(game=GameParams(pursuer_max_speed=1.0))
     _, _ = env.reset(seed=0)
@@ -261,9 +258,6 @@ def test_a_game_does_not_depend_on_its_batch(parity_scenarios):
                                            err_msg=f"game {i} step {k} {key}")
 
 
-@pytest.mark.xfail(strict=True, reason="PursuitGames.live_index returns a view of self.index, which step() "
-                   "permutes in place when a game ends (games.py, live_index); callers holding it across "
-                   "step() see other games' ids (this mislabels rollout.play_games's steps rows)")
 def test_live_index_held_across_a_step_is_unchanged(parity_scenarios):
     games = PursuitGames(parity_scenarios, BATCH_GAME)
     actions = _actions(len(parity_scenarios["seed"]), BATCH_GAME)

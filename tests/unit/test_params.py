@@ -68,11 +68,10 @@ def test_default_params_yaml_loads():
     assert isinstance(r.speed_bins, tuple) and all(isinstance(v, float) for v in r.speed_bins)
 
 
-def test_default_yaml_matches_dataclass_defaults(default_yaml):
-    """params.yaml writes out every pursuit key, with the dataclass defaults for the game."""
+def test_default_yaml_writes_every_pursuit_key(default_yaml):
+    """params.yaml writes out every pursuit key (a user sees every number there)."""
     game = default_yaml["simulate"]["pursuit"]["game"]
     assert set(game) == {f.name for f in dataclasses.fields(GameParams)}
-    assert build(GameParams, game, prefix="simulate.pursuit.game") == GameParams()
     assert set(default_yaml["simulate"]["pursuit"]) == {f.name for f in dataclasses.fields(PursuitScenarioParams)}
 
 
@@ -182,8 +181,6 @@ def test_initial_speed_above_pursuer_max_speed_rejected(tmp_path, default_yaml):
                                  game=GameParams(pursuer_max_speed=3.0)).pursuer_initial_speed_high == 2.5
 
 
-@pytest.mark.xfail(strict=True, reason="no cross-check of capture_radius < max_separation: sample_scenarios "
-                   "then redraws forever (ok = d < max_separation & d >= capture_radius is never true)")
 def test_capture_radius_beyond_max_separation_rejected():
     with pytest.raises(ParamsError, match="capture_radius"):
         PursuitScenarioParams(game=GameParams(capture_radius=1300.0))

@@ -14,13 +14,6 @@ from stages.simulate.baselines import make_baselines
 
 OUTCOMES = {"win", "max_dist_loss", "timeout_loss"}
 
-# play_games keeps `live = games.live_index` across `games.step(...)`; live_index is a view of
-# PursuitGames.index, which step() permutes in place when a game ends, so the rows written for that
-# step get the post-step game ids: state, action and reward rows land on the wrong games.
-LIVE_INDEX_BUG = ("steps rows mislabelled when a game ends: rollout.play_games holds games.live_index "
-                  "(a view of PursuitGames.index, permuted in place by step/_retire) across step()")
-
-
 @pytest.fixture(scope="module")
 def rollouts(rollout_scenarios, rollout_game):
     """Every baseline over the 60 scenarios, in batches of 25 (so batching is exercised)."""
@@ -71,7 +64,6 @@ def test_steps_table_sorted_with_one_terminal_row_per_game(rollouts, rollout_gam
         assert len(s) == int((games["steps"] + 1).sum())
 
 
-@pytest.mark.xfail(strict=True, reason=LIVE_INDEX_BUG)
 def test_steps_rewards_add_up_to_returns(rollouts):
     for r in rollouts.values():
         s = _steps(r)
@@ -101,7 +93,6 @@ def test_recorded_actions_respect_the_action_box(rollouts, rollout_game):
     assert (_steps(rollouts["bearing"]).dropna(subset=["accel"])["accel"] == 0).all()
 
 
-@pytest.mark.xfail(strict=True, reason=LIVE_INDEX_BUG)
 def test_bearing_keeps_its_initial_speed(rollouts, rollout_scenarios):
     s = _steps(rollouts["bearing"])
     speed = np.hypot(s["pursuer_vx"], s["pursuer_vy"]).to_numpy()
@@ -133,7 +124,6 @@ def test_capture_metrics_from_the_rollouts(rollouts):
         assert sum(m["captures_by_speed"][name].values()) == m["captures"][name]
 
 
-@pytest.mark.xfail(strict=True, reason=LIVE_INDEX_BUG)
 def test_batch_size_does_not_change_results(rollout_scenarios, rollout_game, rollouts):
     pol = make_baselines(BaselineParams(policies=("pn",)), rollout_game)[0]
     whole = play_games(pol, rollout_scenarios, rollout_game, batch_size=1000)
@@ -164,7 +154,6 @@ def test_observer_and_no_steps(rollout_scenarios, rollout_game):
     assert all(ks == list(range(steps_of[i])) for i, ks in per_game.items())
 
 
-@pytest.mark.xfail(strict=True, reason=LIVE_INDEX_BUG)
 def test_steps_rows_match_the_game_played_alone(rollout_scenarios, rollout_game, rollouts):
     """Every recorded row is the state of *its* game: replay games alone and compare."""
     pol = make_baselines(BaselineParams(policies=("bearing",)), rollout_game)[0]

@@ -1,0 +1,234 @@
+"""End to end: the real ``dvc repro`` on a temp copy of the repo with tiny params.
+
+The copy holds the git-tracked and untracked-but-not-ignored files and the ``.dvc`` folder (without
+its cache and tmp: a fresh cache means every stage really runs), in a fresh git repo. Its
+``params.yaml`` is the repo's with ``tiny_params.yaml`` and every ``tiny_params_*.yaml`` here
+deep-merged on top, so each stage's owner keeps the tiny settings of their own stages.
+"""
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+from stages.artifacts import read_table
+from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
+from stages.simulate.scenarios import SCENARIO_SCHEMA
+
+pytestmark = pytest.mark.slow
+
+REPO = Path(__file__).resolve().parents[2]
+HERE = Path(__file__).resolve().parent
+VENV_BIN = Path(sys.executable).parent
+DVC = VENV_BIN / "dvc"
+PURSUIT_TIMEOUT_S = 900
+FULL_TIMEOUT_S = 3600
+GIT_ID = ["-c", "user.name=CAML tests", "-c", "user.email=tests@caml.invalid", "-c", "commit.gpgsign=false"]
+
+
+# -- helpers ------------------------------------------------------------------------------------
+def deep_merge(base: dict, over: dict) -> dict:
+    """``over`` on top of ``base``: mappings merge key by key, anything else (lists too) replaces."""
+    out = dict(base)
+    for k, v in over.items():
+        out[k] = deep_merge(out[k], v) if isinstance(v, dict) and isinstance(out.get(k), dict) else v
+    return out
+
+
+def tiny_overrides() -> list[Path]:
+    """tiny_params.yaml first, then every tiny_params_*.yaml in name order."""
+    return [HERE / "tiny_params.yaml"] + sorted(HERE.glob("tiny_params_*.yaml"))
+
+
+def _env(root: Path) -> dict[str, str]:
+    env = dict(os.environ)
+    env["PATH"] = f"{VENV_BIN}{os.pathsep}{env.get('PATH', '')}"     # `python` in dvc cmds = the venv's
+    env["PYTHONPATH"] = str(root)                                    # the copy's stages, not the repo's
+    env["MUJOCO_GL"] = "egl"
+    env.setdefault("PYOPENGL_PLATFORM", "egl")
+    env["DVC_NO_ANALYTICS"] = "1"
+    env.pop("VIRTUAL_ENV", None)
+    return env
+
+
+def run(root: Path, *args: str | os.PathLike, timeout: float = 120, check: bool = True) -> subprocess.CompletedProcess:
+    proc = subprocess.run([str(a) for a in args], cwd=root, env=_env(root), capture_output=True, text=True,
+                          timeout=timeout)
+    if check and proc.returncode != 0:
+        pytest.fail(f"{' '.join(map(str, args))} exited {proc.returncode}\n--- stdout ---\n{proc.stdout[-6000:]}"
+                    f"\n--- stderr ---\n{proc.stderr[-6000:]}")
+    return proc
+
+
+def dvc(root: Path, *args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return run(root, DVC, *args, timeout=timeout)
+
+
+def git_commit(root: Path, message: str) -> None:
+    run(root, "git", "add", "-A")
+    run(root, "git", *GIT_ID, "commit", "-q", "--allow-empty", "-m", message)
+
+
+def copy_repo(dst: Path) -> Path:
+    """The repo's files (as git sees them, ignored ones left out) and .dvc (less cache, tmp) in a
+    fresh git repo at ``dst``."""
+    listed = subprocess.run(["git", "ls-files", "-z", "--cached", "--others", "--exclude-standard"],
+                            cwd=REPO, capture_output=True, check=True).stdout.decode().split("\0")
+    for rel in filter(None, listed):
+        src = REPO / rel
+        if rel.startswith((".venv/", ".dvc/")) or not src.is_file():       # deleted in the worktree
+            continue
+        (dst / rel).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy2(src, dst / rel)
+    shutil.copytree(REPO / ".dvc", dst / ".dvc", ignore=lambda d, names: [n for n in names if n in ("cache", "tmp")]
+                    if Path(d) == REPO / ".dvc" else [])
+    assert not (dst / "data" / "simulate" / "pursuit_test.parquet").exists()
+    run(dst, "git", "init", "-q")
+    git_commit(dst, "copy of the repo")
+    return dst
+
+
+def write_tiny_params(root: Path) -> dict:
+    params = yaml.safe_load((root / "params.yaml").read_text())
+    for path in tiny_overrides():
+        params = deep_merge(params, yaml.safe_load(path.read_text()) or {})
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+    return params
+
+
+def set_param(root: Path, dotted: str, value) -> None:
+    params = yaml.safe_load((root / "params.yaml").read_text())
+    node = params
+    *parents, last = dotted.split(".")
+    for p in parents:
+        node = node[p]
+    assert last in node, dotted
+    node[last] = value
+    (root / "params.yaml").write_text(yaml.safe_dump(params, sort_keys=False))
+
+
+def status(root: Path, *targets: str) -> dict:
+    """``dvc status`` of the targets and everything upstream of them (all stages if none)."""
+    out = dvc(root, "status", "--json", *(["--with-deps", *targets] if targets else [])).stdout.strip()
+    return json.loads(out) if out else {}
+
+
+def check_pursuit_artifacts(root: Path, params: dict) -> dict:
+    """Artifacts read with their schemas; the metrics hold the captures and the bound."""
+    sim = params["simulate"]["pursuit"]
+    train = read_table(root / "data/simulate/pursuit_train.parquet", SCENARIO_SCHEMA).to_pandas()
+    test = read_table(root / "data/simulate/pursuit_test.parquet", SCENARIO_SCHEMA).to_pandas()
+    assert len(train) == sim["n_train"] and len(test) == sim["n_test"]
+    assert test["game_id"].tolist() == list(range(sim["n_test"]))
+    assert test["initial_distance"].between(sim["game"]["capture_radius"], sim["game"]["max_separation"]).all()
+
+    games = read_table(root / "data/record/pursuit_games.parquet", GAMES_SCHEMA).to_pandas()
+    baselines = params["record"]["pursuit"]["baselines"]["policies"]
+    assert set(baselines) <= set(games["policy"])
+    for policy in baselines:
+        g = games[games["policy"] == policy].sort_values("game_id")
+        assert g["game_id"].tolist() == test["game_id"].tolist()
+        assert set(g["outcome"]) <= {"win", "max_dist_loss", "timeout_loss"}
+        assert g["steps"].between(1, sim["game"]["max_steps"]).all()
+        assert (g["capturable"].to_numpy() == test["capturable"].to_numpy()).all()
+    for policy, g in games.groupby("policy"):                      # baselines and any trained policy
+        win = g["outcome"] == "win"
+        assert not (win & ~g["capturable"]).any(), f"{policy} won games outside the capture bound"
+
+    steps = read_table(root / "data/record/pursuit_steps.parquet", STEPS_SCHEMA,
+                       columns=["policy", "game_id", "step", "accel"]).to_pandas()
+    for policy in baselines:
+        s = steps[steps["policy"] == policy]
+        g = games[games["policy"] == policy]
+        assert len(s) == int((g["steps"] + 1).sum())
+        assert s["accel"].isna().sum() == len(g)                   # one terminal row per game
+
+    metrics = json.loads((root / "metrics/record_pursuit.json").read_text())
+    assert metrics["capturable"] == int(test["capturable"].sum())
+    assert metrics["test_games"] == sim["n_test"]
+    for policy in baselines:
+        wins = int((games[games["policy"] == policy]["outcome"] == "win").sum())
+        assert metrics["captures"][policy] == wins
+        assert 0 <= metrics["captures"][policy] <= metrics["capturable"]
+        assert metrics["wins_outside_bound"][policy] == 0
+    sim_metrics = json.loads((root / "metrics/simulate_pursuit.json").read_text())
+    assert sim_metrics["test"]["games"] == sim["n_test"]
+    for name in ("captures_by_target_speed", "captures_by_initial_distance", "captures_by_initial_angle"):
+        csv = pd.read_csv(root / f"plots/record_pursuit/{name}.csv")
+        assert set(baselines) <= set(csv.columns) and "capturable" in csv.columns
+        assert (root / f"plots/record_pursuit/{name}.png").stat().st_size > 0
+    return metrics
+
+
+# -- tests --------------------------------------------------------------------------------------
+def test_deep_merge():
+    base = {"a": {"b": 1, "c": [1, 2], "d": {"e": 1}}, "f": 2}
+    assert deep_merge(base, {"a": {"c": [3], "d": {"g": 4}}, "h": 5}) == \
+        {"a": {"b": 1, "c": [3], "d": {"e": 1, "g": 4}}, "f": 2, "h": 5}
+    assert base["a"]["d"] == {"e": 1}
+
+
+def test_pursuit_stages_end_to_end(tmp_path):
+    root = copy_repo(tmp_path / "repo")
+    params = write_tiny_params(root)
+
+    # 1. the pursuit stages from scratch
+    out = dvc(root, "repro", "record_pursuit", timeout=PURSUIT_TIMEOUT_S).stdout
+    assert "Running stage 'simulate_pursuit'" in out and "Running stage 'record_pursuit'" in out
+    first = check_pursuit_artifacts(root, params)
+    assert first["capturable"] > 0
+    assert status(root, "record_pursuit") == {}
+    git_commit(root, "tiny run")
+    scenarios_before = (root / "data/simulate/pursuit_test.parquet").read_bytes()
+
+    # 2. a record-only param reruns record_pursuit, not simulate_pursuit
+    set_param(root, "record.pursuit.baselines.pn_gain", 4.5)
+    changed = status(root, "record_pursuit")
+    assert "record_pursuit" in changed and "simulate_pursuit" not in changed, changed
+    out = dvc(root, "repro", "record_pursuit", timeout=PURSUIT_TIMEOUT_S).stdout
+    assert "Stage 'simulate_pursuit' didn't change, skipping" in out
+    assert "Running stage 'record_pursuit'" in out
+    assert (root / "data/simulate/pursuit_test.parquet").read_bytes() == scenarios_before
+    check_pursuit_artifacts(root, yaml.safe_load((root / "params.yaml").read_text()))
+    git_commit(root, "pn gain 4.5")
+
+    # 3. a game param reruns both, and the metrics diff shows the captures move
+    set_param(root, "simulate.pursuit.game.capture_radius", 150.0)
+    changed = status(root, "record_pursuit")
+    assert {"simulate_pursuit", "record_pursuit"} <= set(changed), changed
+    out = dvc(root, "repro", "record_pursuit", timeout=PURSUIT_TIMEOUT_S).stdout
+    assert "Running stage 'simulate_pursuit'" in out and "Running stage 'record_pursuit'" in out
+    third = check_pursuit_artifacts(root, yaml.safe_load((root / "params.yaml").read_text()))
+    diff = json.loads(dvc(root, "metrics", "diff", "--json").stdout)
+    record = diff.get("metrics/record_pursuit.json", {})
+    captures = {k: v for k, v in record.items() if k.startswith("captures.")}
+    assert captures, f"no captures in dvc metrics diff: {diff}"
+    assert any(v.get("diff") not in (0, None) for v in captures.values()), captures
+    for key, v in captures.items():                     # the diff reads the new metrics file
+        assert v["new"] == third["captures"][key.split(".", 1)[1]]
+    # (the capture radius also changes the scenario draw, which rejects pairs closer than it, so
+    # the captures need not grow: only that they changed is asserted)
+
+
+def test_full_pipeline_tiny(tmp_path):
+    """Plain ``dvc repro``: every stage of dvc.yaml runs with the merged tiny params."""
+    root = copy_repo(tmp_path / "repo")
+    params = write_tiny_params(root)
+    dvc(root, "repro", timeout=FULL_TIMEOUT_S)
+    assert status(root) == {}, "pipeline not up to date after dvc repro"
+    lock = yaml.safe_load((root / "dvc.lock").read_text())
+    stages = yaml.safe_load((root / "dvc.yaml").read_text())["stages"]
+    for name, stage in stages.items():                   # foreach/matrix stages lock as name@item
+        ran = [k for k in lock["stages"] if k == name or k.startswith(f"{name}@")]
+        assert ran, f"stage {name} did not run"
+    for name, stage in lock["stages"].items():
+        for out in stage.get("outs", []):
+            assert (root / out["path"]).exists(), f"stage {name}: output {out['path']} missing"
+    check_pursuit_artifacts(root, params)

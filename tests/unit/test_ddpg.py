@@ -1,0 +1,147 @@
+"""The DDPG pursuit policy: Table 8 shapes, batch norm in train/eval mode, hooks, tiny learn,
+saving/loading, and activation recordings that replay game by game."""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+import torch as th
+
+from stages import artifacts
+from stages.params import GameParams, PursuitScenarioParams, TrainPursuitParams
+from stages.record.activations import activation_schema, recording, write_by_game
+from stages.record.hooks import named_module
+from stages.record.rollout import play_games
+from stages.simulate.scenarios import make_scenario_sets
+from stages.train.ddpg import DDPGPolicy, ModelFileError, load_policy, make_model, train_ddpg
+from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
+
+GAME = GameParams(max_steps=60)
+TINY = TrainPursuitParams(total_timesteps=200, learning_starts=50, buffer_size=2000, n_envs=2,
+                          eval_every=100, eval_games=4, hidden=(400, 300))
+
+
+@pytest.fixture(scope="module")
+def scenarios():
+    return make_scenario_sets(PursuitScenarioParams(n_train=24, n_test=6, game=GAME))
+
+
+@pytest.fixture(scope="module")
+def model(scenarios):
+    th.manual_seed(0)
+    return make_model(TINY, GAME, "full", scenarios["train"])
+
+
+def _linear_shapes(seq) -> list[tuple[int, int]]:
+    return [(m.in_features, m.out_features) for m in seq if isinstance(m, th.nn.Linear)]
+
+
+def test_actor_and_critic_have_table8_shape(model):
+    actor, critic = model.policy.actor, model.policy.critic
+    assert _linear_shapes(actor.mu) == [(16, 400), (400, 300), (300, 2)]
+    assert isinstance(actor.mu.tanh, th.nn.Tanh)
+    assert isinstance(actor.mu.bn1, th.nn.BatchNorm1d) and isinstance(actor.mu.bn2, th.nn.BatchNorm1d)
+    assert _linear_shapes(critic.q_networks[0]) == [(18, 400), (400, 300), (300, 1)]
+    assert len(critic.q_networks) == 1
+
+
+def test_batch_norm_off_switch(scenarios):
+    m = make_model(dataclasses.replace(TINY, batch_norm=False), GAME, "full", scenarios["train"])
+    assert not any(isinstance(x, th.nn.BatchNorm1d) for x in m.policy.modules())
+
+
+def test_batch_norm_train_vs_eval(model):
+    actor = model.policy.actor
+    obs = th.as_tensor(np.random.default_rng(0).normal(0, 300, (32, 18)), dtype=th.float32)
+    bn = actor.mu.bn1
+    actor.set_training_mode(True)
+    before = bn.running_mean.clone()
+    train_out = actor(obs)
+    assert not th.equal(before, bn.running_mean), "train mode must update running statistics"
+    actor.set_training_mode(False)
+    frozen = bn.running_mean.clone()
+    eval_a = actor(obs)
+    eval_b = actor(obs[:1])
+    assert th.equal(frozen, bn.running_mean), "eval mode must not touch running statistics"
+    assert th.allclose(eval_a[:1], eval_b, atol=1e-6), "eval output of a row must not depend on the batch"
+    assert not th.allclose(train_out, eval_a)
+    # SB3 keeps the target networks in eval mode
+    assert not model.policy.actor_target.training and not model.policy.critic_target.training
+
+
+def test_hooks_yield_702_and_are_removed(model):
+    actor = model.policy.actor
+    obs = th.as_tensor(np.random.default_rng(1).normal(0, 300, (5, 18)), dtype=th.float32)
+    with recording(actor, ACTIVATION_LAYERS, ACTIVATION_DIM) as rec:
+        out = actor(obs)
+        acts = rec.hooks.concat()
+    assert acts.shape == (5, 702)
+    assert th.all(acts[:, :700] >= 0), "hidden activations are post-ReLU"
+    assert th.allclose(acts[:, 700:], out), "the last 2 are the tanh outputs"
+    for name in ACTIVATION_LAYERS:
+        assert not named_module(actor, name)._forward_hooks
+
+
+def test_tiny_learn_runs_and_logs(scenarios):
+    model, history = train_ddpg(TINY, GAME, "full", scenarios["train"])
+    assert model.num_timesteps >= TINY.total_timesteps
+    assert model._n_updates > 0
+    assert [r["step"] for r in history.rows][-1] == model.num_timesteps
+    assert 0.0 <= history.best_capture_rate <= 1.0
+
+
+def test_warmup_policy_fills_buffer_with_guided_actions(scenarios):
+    params = dataclasses.replace(TINY, warmup_policy="bearing", learning_starts=100, total_timesteps=60,
+                                 noise="none")
+    model = make_model(params, GAME, "no_uncertainty", scenarios["train"])
+    model.learn(total_timesteps=60)
+    acts = model.replay_buffer.actions[: model.replay_buffer.pos].reshape(-1, 2)
+    assert np.allclose(acts[:, 0], 0.0, atol=1e-6), "bearing-following never accelerates"
+
+
+def test_save_load_and_bad_files(model, tmp_path):
+    path = tmp_path / "m.zip"
+    model.save(path)
+    policy = load_policy(path, "ddpg_full", "full")
+    obs = np.random.default_rng(2).normal(0, 300, (4, 18))
+    np.testing.assert_allclose(policy.act(obs), DDPGPolicy("x", model, "full").act(obs), atol=1e-6)
+    with pytest.raises(ModelFileError, match="4-d"):
+        load_policy(path, "ddpg_no_uncertainty", "no_uncertainty")
+    bad = tmp_path / "bad.zip"
+    bad.write_bytes(b"not a zip at all")
+    with pytest.raises(ModelFileError, match="bad.zip"):
+        load_policy(bad, "ddpg_full", "full")
+
+
+def test_batched_recording_equals_single_game_replay(model, scenarios, tmp_path):
+    policy = DDPGPolicy("ddpg_full", model, "full")
+    test = scenarios["test"]
+    schema = activation_schema("pursuit_activations", ACTIVATION_DIM)
+    with recording(policy.actor, ACTIVATION_LAYERS, ACTIVATION_DIM) as rec:
+        batch = play_games(policy, test, GAME, observer=rec)
+        table = rec.table(schema)
+    path = tmp_path / "acts.parquet"
+    with artifacts.table_writer(path, schema) as w:
+        write_by_game(w, table)
+    pf = pq.ParquetFile(path)
+    assert pf.num_row_groups == len(test["seed"]), "one row group per game"
+    steps = pa_steps = batch.steps[0].to_pandas()
+    for i in (0, 3):
+        one = {k: v[i:i + 1] for k, v in test.items()}
+        with recording(policy.actor, ACTIVATION_LAYERS, ACTIVATION_DIM) as rec:
+            alone = play_games(policy, one, GAME, observer=rec)
+            alone_acts = rec.table(schema)
+        gid = int(test["game_id"][i])
+        a = steps[steps["game_id"] == gid].reset_index(drop=True)
+        b = alone.steps[0].to_pandas().reset_index(drop=True)
+        np.testing.assert_allclose(a[["pursuer_x", "pursuer_y", "accel", "dphi"]].to_numpy(dtype=float),
+                                   b[["pursuer_x", "pursuer_y", "accel", "dphi"]].to_numpy(dtype=float),
+                                   atol=1e-4, equal_nan=True)
+        group = pf.read_row_group(i)
+        assert set(group["game_id"].to_numpy()) == {gid}
+        np.testing.assert_allclose(np.stack(group["activations"].to_numpy(zero_copy_only=False)).astype(float),
+                                   np.stack(alone_acts["activations"].to_numpy(zero_copy_only=False)).astype(float),
+                                   atol=2e-3)
+    assert len(table) == int((pa_steps["accel"].notna()).sum()), "one activation row per decision"
