@@ -1,5 +1,7 @@
 # The CAML pipeline. Each stage: the code it runs and imports (deps), its whole params section(s),
 # its outputs under data/<stage>/, its metrics (committed to git: cache false) and plots.
+# stages/params.py is not a dep: it is the schema of params.yaml, which lists every value, and
+# DVC tracks each stage's params sections itself; listing it would rerun every stage on any edit.
 stages:
   simulate_pursuit:
     cmd: python -m stages.simulate.pursuit
@@ -7,7 +9,6 @@ stages:
       - stages/simulate/pursuit.py
       - stages/simulate/scenarios.py
       - stages/simulate/dynamics.py
-      - stages/params.py
       - stages/artifacts.py
     params:
       - simulate.pursuit
@@ -33,8 +34,7 @@ stages:
         - stages/simulate/tracker.py
         - stages/simulate/dynamics.py
         - stages/simulate/scenarios.py
-        - stages/params.py
-        - stages/artifacts.py
+          - stages/artifacts.py
       params:
         - simulate.pursuit.game
         - train.pursuit
@@ -65,7 +65,6 @@ stages:
       - stages/simulate/tracker.py
       - stages/simulate/dynamics.py
       - stages/simulate/scenarios.py
-      - stages/params.py
       - stages/artifacts.py
     params:
       - simulate.pursuit.game
@@ -90,7 +89,6 @@ stages:
       - stages/simulate/camera.py
       - stages/simulate/lidar.py
       - stages/simulate/labels.py
-      - stages/params.py
       - stages/artifacts.py
     params:
       - simulate.obstacles
@@ -115,7 +113,6 @@ stages:
       - stages/simulate/camera.py
       - stages/simulate/lidar.py
       - stages/simulate/labels.py
-      - stages/params.py
       - stages/artifacts.py
     params:
       - train.obstacles
@@ -143,7 +140,6 @@ stages:
       - stages/simulate/camera.py
       - stages/simulate/lidar.py
       - stages/simulate/labels.py
-      - stages/params.py
       - stages/artifacts.py
     params:
       - record.obstacles

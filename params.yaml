@@ -99,15 +99,17 @@ train:
   # DDPG pursuit policy (Table 8), both variants (full, no_uncertainty) from one stage definition.
   pursuit:
     seed: 3
-    total_timesteps: 150000
-    learning_starts: 5000
+    total_timesteps: 300000
+    learning_starts: 10000
+    warmup_policy: random
     buffer_size: 1000000
     batch_size: 64
     gamma: 0.99
+    n_steps: 5
     tau: 0.01
     learning_rate: 1.0e-3
     hidden: [400, 300]
-    batch_norm: true
+    batch_norm: false
     obs_transform: egocentric
     reward: closing
     reward_scale: 1.0e-3
@@ -118,7 +120,7 @@ train:
     n_envs: 4
     train_freq: 1
     gradient_steps: 1
-    eval_every: 10000
+    eval_every: 20000
     eval_games: 300
     keep_best: true
     torch_threads: 1

@@ -454,19 +454,19 @@ class TrainPursuitParams:
     """train.pursuit: SB3 DDPG on the train scenarios (Table 8); one model per variant."""
 
     seed: int = spec(0, ge=0, doc="seed of SB3, the envs and the noise")
-    total_timesteps: int = spec(150_000, ge=1, doc="env steps of training (the seed: 30,000 episodes)")
-    learning_starts: int = spec(5_000, ge=0, doc="warm-up env steps before the first update")
+    total_timesteps: int = spec(300_000, ge=1, doc="env steps of training (the seed: 30,000 episodes)")
+    learning_starts: int = spec(10_000, ge=0, doc="warm-up env steps before the first update")
     warmup_policy: str = spec("random", choices=("random", "bearing", "bearing_full_speed", "intercept", "pn"),
                               doc="who acts in the warm-up: uniform random actions (SB3's default) or a "
                                   "guidance law plus the exploration noise")
     buffer_size: int = spec(1_000_000, ge=1, doc="replay buffer capacity (transitions)")
     batch_size: int = spec(64, ge=1, doc="minibatch size (Table 8: 64)")
     gamma: float = spec(0.99, gt=0, le=1, doc="discount (Table 8: 0.99)")
-    n_steps: int = spec(1, ge=1, doc="n-step returns in the critic's target (SB3 NStepReplayBuffer; 1 = the seed's)")
+    n_steps: int = spec(5, ge=1, doc="n-step returns in the critic's target (SB3 NStepReplayBuffer; 1 = the seed's)")
     tau: float = spec(0.01, gt=0, le=1, doc="SB3 tau: share of the online weights per update (= 1 − the seed's 0.99)")
     learning_rate: float = spec(1.0e-3, gt=0, doc="Adam learning rate, actor and critic (SB3 uses one)")
     hidden: tuple[int, ...] = spec((400, 300), ge=1, doc="hidden layer widths (Table 8: 400 × 300)")
-    batch_norm: bool = spec(True, doc="batch normalisation on the hidden layers (the seed's setting)")
+    batch_norm: bool = spec(False, doc="batch normalisation on the hidden layers (the seed's setting; off learns faster here)")
     obs_transform: str = spec("egocentric", choices=("egocentric", "scaled"),
                               doc="full variant's input transform (no_uncertainty always uses scaled)")
     reward: str = spec("closing", choices=("seed", "closing"), doc="reward paid in training")
@@ -480,7 +480,7 @@ class TrainPursuitParams:
     n_envs: int = spec(4, ge=1, doc="vectorised training envs")
     train_freq: int = spec(1, ge=1, doc="env steps (per env) between updates")
     gradient_steps: int = spec(1, ge=-1, doc="gradient steps per update (-1: as many as env steps)")
-    eval_every: int = spec(10_000, ge=1, doc="env steps between validation runs")
+    eval_every: int = spec(20_000, ge=1, doc="env steps between validation runs")
     eval_games: int = spec(300, ge=1, doc="train scenarios held out as the fixed validation set")
     keep_best: bool = spec(True, doc="keep the checkpoint with the best validation capture rate")
     torch_threads: int = spec(1, ge=1, doc="torch threads (1 is fastest for this network on CPU)")

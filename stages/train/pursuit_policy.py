@@ -34,8 +34,9 @@ class PursuitFeatures(BaseFeaturesExtractor):
     """Fixed (parameter-free) transform of the physical observation.
 
     ``egocentric`` (full obs only): the target's position and velocity relative to the pursuer
-    in the pursuer's heading frame (heading = direction of its estimated velocity), the pursuer's
-    speed, the range, and the 10 covariance entries on a signed log scale: 16 features.
+    in the pursuer's heading frame (heading = direction of its estimated velocity), the unit
+    line-of-sight vector in that frame, the pursuer's speed, the range, and the 10 covariance
+    entries on a signed log scale: 18 features.
     ``scaled``: the raw observation divided by fixed physical scales (covariance on a signed log
     scale).
     """
@@ -46,7 +47,7 @@ class PursuitFeatures(BaseFeaturesExtractor):
             raise ValueError(f"the egocentric transform needs the 18-d observation, got {obs_dim}-d")
         if transform not in ("egocentric", "scaled"):
             raise ValueError(f"transform must be 'egocentric' or 'scaled', got {transform!r}")
-        super().__init__(observation_space, features_dim=16 if transform == "egocentric" else obs_dim)
+        super().__init__(observation_space, features_dim=18 if transform == "egocentric" else obs_dim)
         self.transform = transform
         self.obs_dim = obs_dim
 
@@ -71,7 +72,9 @@ class PursuitFeatures(BaseFeaturesExtractor):
             return th.stack([c * v[:, 0] + s * v[:, 1], -s * v[:, 0] + c * v[:, 1]], dim=1)
 
         rng = th.linalg.vector_norm(rel, dim=1, keepdim=True)
-        return th.cat([body(rel) / RANGE_SCALE, body(obs[:, 2:4]) / SPEED_SCALE, speed / 2.0,
+        rel_body = body(rel)
+        los = rel_body / rng.clamp_min(1e-6)  # the target's direction off the nose (cos, sin)
+        return th.cat([rel_body / RANGE_SCALE, los, body(obs[:, 2:4]) / SPEED_SCALE, speed / 2.0,
                        rng / RANGE_SCALE, self._signed_log(obs[:, 4:14])], dim=1)
 
 

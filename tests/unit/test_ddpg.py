@@ -20,7 +20,7 @@ from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
 
 GAME = GameParams(max_steps=60)
 TINY = TrainPursuitParams(total_timesteps=200, learning_starts=50, buffer_size=2000, n_envs=2,
-                          eval_every=100, eval_games=4, hidden=(400, 300))
+                          eval_every=100, eval_games=4, hidden=(400, 300), batch_norm=True)
 
 
 @pytest.fixture(scope="module")
@@ -40,10 +40,10 @@ def _linear_shapes(seq) -> list[tuple[int, int]]:
 
 def test_actor_and_critic_have_table8_shape(model):
     actor, critic = model.policy.actor, model.policy.critic
-    assert _linear_shapes(actor.mu) == [(16, 400), (400, 300), (300, 2)]
+    assert _linear_shapes(actor.mu) == [(18, 400), (400, 300), (300, 2)]
     assert isinstance(actor.mu.tanh, th.nn.Tanh)
     assert isinstance(actor.mu.bn1, th.nn.BatchNorm1d) and isinstance(actor.mu.bn2, th.nn.BatchNorm1d)
-    assert _linear_shapes(critic.q_networks[0]) == [(18, 400), (400, 300), (300, 1)]
+    assert _linear_shapes(critic.q_networks[0]) == [(20, 400), (400, 300), (300, 1)]
     assert len(critic.q_networks) == 1
 
 
