@@ -34,7 +34,7 @@ stages:
         - stages/simulate/tracker.py
         - stages/simulate/dynamics.py
         - stages/simulate/scenarios.py
-          - stages/artifacts.py
+        - stages/artifacts.py
       params:
         - simulate.pursuit.game
         - train.pursuit
