@@ -152,6 +152,44 @@ stages:
       - plots/obstacles_accuracy_by_property.csv:
           cache: false
 
+  cluster_pursuit:
+    cmd: python -m stages.cluster.pursuit
+    deps:
+      - data/record/pursuit_activations.parquet
+      - data/record/pursuit_games.parquet
+      - data/record/pursuit_steps.parquet
+      - stages/cluster/pursuit.py
+      - stages/cluster/analysis.py
+      - stages/cluster/behaviours.py
+      - stages/cluster/embedding.py
+      - stages/cluster/strategies.py
+      - stages/cluster/commitment.py
+      - stages/cluster/descriptors.py
+      - stages/cluster/figures.py
+      - stages/record/activations.py
+      - stages/record/hooks.py
+      - stages/record/rollout.py
+      - stages/simulate/render.py
+      - stages/simulate/baselines.py
+      - stages/simulate/games.py
+      - stages/simulate/tracker.py
+      - stages/simulate/dynamics.py
+      - stages/artifacts.py
+    params:
+      - cluster.pursuit
+      - simulate.pursuit.game
+    outs:
+      - data/cluster/pursuit_strategies.parquet
+      - data/cluster/pursuit_commitment.parquet
+      - data/cluster/pursuit_clusterer.joblib
+      - data/cluster/pursuit_gallery
+    metrics:
+      - metrics/cluster_pursuit.json:
+          cache: false
+    plots:
+      - plots/cluster_pursuit:
+          cache: false
+
 plots:
   - captures_by_target_speed:
       template: linear
@@ -203,3 +241,28 @@ plots:
       y:
         plots/train_pursuit/full/validation.csv: val_capture_rate
         plots/train_pursuit/no_uncertainty/validation.csv: val_capture_rate
+  - cluster_pursuit_elbow:
+      template: linear
+      x: k
+      y:
+        plots/cluster_pursuit/elbow.csv: inertia
+  - cluster_pursuit_outcome_entropy_by_k:
+      template: linear
+      x: k
+      y:
+        plots/cluster_pursuit/elbow.csv: outcome_entropy
+  - cluster_pursuit_win_share_by_strategy:
+      template: bar_horizontal
+      x: share_win
+      y:
+        plots/cluster_pursuit/strategies.csv: strategy
+  - cluster_pursuit_embedding_by_strategy:
+      template: scatter
+      x: x
+      y:
+        plots/cluster_pursuit/embedding.csv: y
+  - cluster_pursuit_action_embedding:
+      template: scatter
+      x: action_x
+      y:
+        plots/cluster_pursuit/embedding.csv: action_y

@@ -158,3 +158,49 @@ record:
     batch_size: 256
     activation_dtype: float16
     threads: 2
+
+cluster:
+  pursuit:
+    seed: 0
+    policy: ddpg_full
+    behaviours:
+      method: resample
+      length: 25
+    embedding:
+      pca_components: 50
+      n_neighbors: 100
+      min_dist: 0.1
+      n_components: 2
+      n_epochs: 200
+    k:
+      k_min: 2
+      k_max: 20
+      elbow_tolerance: 0.8
+      homogeneity_tolerance: 0.01
+      force_k: 0
+      n_init: 3
+      max_iter: 100
+    commitment:
+      horizon_step: 20
+      signed_channels: [700, 701]
+      signed_mode: shift
+      signed_shift: 1.0
+    descriptors:
+      turn_window: 20
+      parallel_deg: 20.0
+      end_steps: 5
+      no_capture_win_share: 0.5
+      direct_straightness: 0.95
+      direct_max_turn_deg: 45.0
+      l_turn_deg: 60.0
+      l_turn_share: 0.6
+      l_turn_time: [0.1, 0.9]
+      race_parallel_share: 0.5
+      sweep_min_turn_deg: 45.0
+      sweep_min_straightness: 0.5
+    knn_neighbors: 15
+    cv_folds: 5
+    gallery_per_strategy: 9
+    behind_angle: 1.0
+    favourable_angle: 2.0
+    max_volatility_curves: 1000

@@ -488,3 +488,106 @@ class TrainPursuitParams:
     def __post_init__(self) -> None:
         if len(self.hidden) != 2:
             raise ParamsError(f"params.yaml: train.pursuit.hidden must list 2 widths, got {list(self.hidden)}")
+
+
+# --------------------------------------------------------------------------------------------
+# Introspection of the pursuit agent (Chapter 3, DESIGN.md §3): cluster.pursuit.
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class BehaviourParams:
+    """cluster.pursuit.behaviours: how each game's (steps × channels) matrix becomes one fixed-length vector."""
+
+    method: str = spec("resample", choices=("resample", "pad"),
+                       doc="resample: linear interpolation of each game onto `length` points spread over its own "
+                           "duration (shape, not duration); pad: zero-pad to max_steps in absolute time, then "
+                           "average-pool into `length` bins (the seed's flattened 500 × 702, pooled)")
+    length: int = spec(25, ge=1, doc="time points per behaviour (the vector is length × channels)")
+
+
+@dataclasses.dataclass(frozen=True)
+class EmbeddingParams:
+    """cluster.pursuit.embedding: PCA then UMAP to 2-D (Table 10, step 2)."""
+
+    pca_components: int = spec(50, ge=0, doc="PCA components before UMAP (0: none); bounds UMAP's cost on 17,550-d vectors")
+    n_neighbors: int = spec(100, ge=2, doc="UMAP n_neighbors (the seed: 100)")
+    min_dist: float = spec(0.1, ge=0, doc="UMAP min_dist")
+    n_components: int = spec(2, ge=1, doc="UMAP output dimensions (the seed: 2)")
+    n_epochs: int = spec(200, ge=0, doc="UMAP layout epochs (0: UMAP's default, 500 below 10,000 points; "
+                                        "200, UMAP's choice for large data, halves the 5,000-game cost)")
+
+
+@dataclasses.dataclass(frozen=True)
+class KChoiceParams:
+    """cluster.pursuit.k: the elbow sweep of TimeSeriesKMeans and the choice of k by outcome homogeneity."""
+
+    k_min: int = spec(2, ge=1, doc="smallest k of the sweep")
+    k_max: int = spec(20, ge=2, doc="largest k of the sweep")
+    elbow_tolerance: float = spec(0.8, gt=0, le=1,
+                                  doc="elbow range: every k whose distance below the chord of the normalised "
+                                      "inertia curve is ≥ this × the largest (the knee)")
+    homogeneity_tolerance: float = spec(0.01, ge=0,
+                                        doc="choose the smallest elbow candidate whose weighted outcome entropy "
+                                            "(nats) is within this of the lowest")
+    force_k: int = spec(0, ge=0, doc="use this k, skipping the choice (0: choose)")
+    n_init: int = spec(3, ge=1, doc="TimeSeriesKMeans restarts per k")
+    max_iter: int = spec(100, ge=1, doc="TimeSeriesKMeans iterations")
+
+    def __post_init__(self) -> None:
+        if self.k_min >= self.k_max:
+            raise ParamsError(f"params.yaml: cluster.pursuit.k.k_min must be < k_max ({self.k_max}), got {self.k_min}")
+
+
+@dataclasses.dataclass(frozen=True)
+class CommitmentParams:
+    """cluster.pursuit.commitment: receding-horizon volatility (Eq. 12–14, Table 11)."""
+
+    horizon_step: int = spec(20, ge=1, doc="horizon start steps t0 ∈ {0, this, 2·this, …}; each horizon runs to the game's end")
+    signed_channels: tuple[int, ...] = spec((700, 701), ge=0,
+                                            doc="channels that may be negative (the actor's two tanh outputs); "
+                                                "any other negative channel is an error")
+    signed_mode: str = spec("shift", choices=("shift", "abs"),
+                            doc="shift: add signed_shift (tanh's −1 lower bound → [0, 2]); abs: use |value|")
+    signed_shift: float = spec(1.0, ge=0, doc="offset added to signed channels in shift mode")
+
+
+@dataclasses.dataclass(frozen=True)
+class DescriptorParams:
+    """cluster.pursuit.descriptors: trajectory statistics and the rules of the suggested labels."""
+
+    turn_window: int = spec(20, ge=1, doc="steps over which one 'single turn' is measured (heading change)")
+    parallel_deg: float = spec(20.0, gt=0, le=90, doc="pursuer heading within this of the target's counts as parallel")
+    end_steps: int = spec(5, ge=1, doc="final steps whose mean heading gives the approach angle")
+    no_capture_win_share: float = spec(0.5, ge=0, le=1, doc="label 'no capture' below this share of wins")
+    direct_straightness: float = spec(0.95, gt=0, le=1, doc="'direct': straightness ≥ this ...")
+    direct_max_turn_deg: float = spec(45.0, ge=0, doc="... and total turn ≤ this (deg)")
+    l_turn_deg: float = spec(60.0, gt=0, doc="'L-shaped': largest single turn ≥ this (deg) ...")
+    l_turn_share: float = spec(0.6, gt=0, le=1, doc="... carrying ≥ this share of the total turn ...")
+    l_turn_time: tuple[float, ...] = spec((0.1, 0.9), ge=0, le=1,
+                                          doc="... and happening within this span of the game (fractions)")
+    race_parallel_share: float = spec(0.5, gt=0, le=1, doc="'race': ≥ this share of the time parallel to the target")
+    sweep_min_turn_deg: float = spec(45.0, gt=0, doc="'sweep': total turn ≥ this, spread out (not L-shaped)")
+    sweep_min_straightness: float = spec(0.5, ge=0, le=1, doc="... with straightness ≥ this (an arc, not a loop)")
+
+    def __post_init__(self) -> None:
+        if len(self.l_turn_time) != 2 or self.l_turn_time[0] >= self.l_turn_time[1]:
+            raise ParamsError("params.yaml: cluster.pursuit.descriptors.l_turn_time must be [low, high] with "
+                              f"low < high, got {list(self.l_turn_time)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class ClusterPursuitParams:
+    """cluster.pursuit: the pursuit agent's behaviours → strategies, descriptors, commitment."""
+
+    seed: int = spec(0, ge=0, doc="random_state of PCA, UMAP, k-means, the k-NN folds and the gallery draw")
+    policy: str = spec("ddpg_full", doc="policy whose games are clustered (the one with recorded activations)")
+    behaviours: BehaviourParams = spec(BehaviourParams(), doc="fixed-length behaviours")
+    embedding: EmbeddingParams = spec(EmbeddingParams(), doc="PCA + UMAP")
+    k: KChoiceParams = spec(KChoiceParams(), doc="elbow sweep and the choice of k")
+    commitment: CommitmentParams = spec(CommitmentParams(), doc="receding-horizon volatility")
+    descriptors: DescriptorParams = spec(DescriptorParams(), doc="trajectory descriptors and label rules")
+    knn_neighbors: int = spec(15, ge=1, doc="k of the k-NN outcome classifier that measures separability")
+    cv_folds: int = spec(5, ge=2, doc="stratified folds of the k-NN separability score")
+    gallery_per_strategy: int = spec(9, ge=0, doc="trajectory images per strategy folder (Appendix)")
+    behind_angle: float = spec(1.0, gt=0, doc="'behind' start: |initial angle| ≤ this (rad)")
+    favourable_angle: float = spec(2.0, gt=0, doc="'favourable' start: |initial angle| ≥ this (rad)")
+    max_volatility_curves: int = spec(1000, ge=1, doc="games drawn in the volatility-curve figure (Figure 23)")

@@ -1,0 +1,197 @@
+"""The pursuit agent's introspection (Chapter 3) over in-memory data: strategies, their descriptors and
+conditions, commitment statistics and the metrics. Pure: the stage entry (:mod:`stages.cluster.pursuit`)
+reads the recordings and writes what this returns.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+from typing import Mapping
+
+import numpy as np
+import pandas as pd
+
+from stages.cluster.behaviours import Behaviours
+from stages.cluster.commitment import Volatility, compare_groups
+from stages.cluster.descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
+from stages.cluster.embedding import BehaviourEmbedding, separability
+from stages.cluster.strategies import StrategyClusterer, weighted_outcome_entropy
+from stages.params import ClusterPursuitParams
+
+log = logging.getLogger(__name__)
+OUTCOMES = ("win", "timeout_loss", "max_dist_loss")
+MW_PAIRS = (("win", "timeout_loss"), ("win", "max_dist_loss"))
+
+
+@dataclass
+class Introspection:
+    """Everything the stage writes, as tables and objects."""
+
+    clusterer: StrategyClusterer
+    strategies: pd.DataFrame            # one row per game
+    summary: pd.DataFrame               # one row per strategy: outcome mix, label, descriptors, conditions
+    elbow: pd.DataFrame                 # one row per k of the sweep
+    game_descriptors: pd.DataFrame      # one row per game
+    commitment: pd.DataFrame            # one row per game (with the curves)
+    metrics: dict
+    timings: dict = field(default_factory=dict)
+
+
+def make_clusterer(params: ClusterPursuitParams) -> StrategyClusterer:
+    """The unfitted clusterer the params describe."""
+    e, k = params.embedding, params.k
+    return StrategyClusterer(pca_components=e.pca_components, n_neighbors=e.n_neighbors, min_dist=e.min_dist,
+                             n_components=e.n_components, n_epochs=e.n_epochs or None, k_min=k.k_min,
+                             k_max=k.k_max, elbow_tolerance=k.elbow_tolerance,
+                             homogeneity_tolerance=k.homogeneity_tolerance, n_clusters=k.force_k or None,
+                             n_init=k.n_init, max_iter=k.max_iter, random_state=params.seed)
+
+
+def describe_games(tracks: Mapping[int, Mapping[str, np.ndarray]], games: pd.DataFrame,
+                   params: ClusterPursuitParams) -> pd.DataFrame:
+    """Per game: the trajectory descriptors and the label its own outcome and shape suggest."""
+    rows = []
+    for gid, outcome in zip(games["game_id"], games["outcome"]):
+        d = trajectory_descriptors(tracks[int(gid)], params.descriptors)
+        d["game_label"] = suggest_label(d, float(outcome == "win"), params.descriptors)
+        rows.append({"game_id": int(gid), **d})
+    return pd.DataFrame(rows)
+
+
+def summarise_strategies(frame: pd.DataFrame, params: ClusterPursuitParams) -> pd.DataFrame:
+    """Per strategy: games, outcome shares, suggested label (rules on the median descriptors and the
+    win share), median descriptors, the conditions (behind / favourable starts, mean initial distance,
+    mean target speed) and the median commitment. ``frame`` has one row per game."""
+    rows = []
+    for s, g in frame.groupby("strategy", sort=True):
+        share = {o: float((g["outcome"] == o).mean()) for o in OUTCOMES}
+        med = {c: float(g[c].median()) for c in DESCRIPTORS}
+        angle = g["initial_angle"].abs()
+        rows.append({
+            "strategy": int(s), "games": int(len(g)), **{f"share_{o}": v for o, v in share.items()},
+            "label": suggest_label(med, share["win"], params.descriptors),
+            "top_game_label": g["game_label"].value_counts().idxmax(),
+            **med,
+            "behind_share": float((angle <= params.behind_angle).mean()),
+            "favourable_share": float((angle >= params.favourable_angle).mean()),
+            "mean_initial_distance": float(g["initial_distance"].mean()),
+            "mean_target_speed": float(g["target_speed"].mean()),
+            "median_commitment": float(g["commitment"].median()),
+        })
+    return pd.DataFrame(rows)
+
+
+def commitment_table(ids: np.ndarray, curves: list[Volatility]) -> pd.DataFrame:
+    """One row per game: commitment, the start of the most volatile horizon, and the curve."""
+    return pd.DataFrame({
+        "game_id": np.asarray(ids, dtype=np.int64),
+        "commitment": [c.commitment for c in curves],
+        "peak_start": np.asarray([c.peak_start for c in curves], dtype=np.int32),
+        "horizon_starts": [c.starts.astype(np.int32) for c in curves],
+        "volatility": [c.volatility.astype(np.float64) for c in curves],
+    })
+
+
+def _align(ids: np.ndarray, games: pd.DataFrame, what: str) -> pd.DataFrame:
+    g = games.set_index("game_id")
+    missing = sorted(set(map(int, ids)) - set(g.index))
+    if missing:
+        raise ValueError(f"{what}: {len(missing)} game ids not in the games table (first {missing[:5]})")
+    return g.loc[np.asarray(ids)].reset_index()
+
+
+def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
+               tracks: Mapping[int, Mapping[str, np.ndarray]], commitment_ids: np.ndarray,
+               curves: list[Volatility], params: ClusterPursuitParams) -> Introspection:
+    """Strategies, descriptors, conditions, separability and commitment statistics of the games.
+
+    ``games`` is the games table of the one policy (game_id, outcome, conditions); behaviours,
+    actions and curves are keyed by game id and may come in any order.
+    """
+    timings = {}
+    games = _align(behaviours.ids, games, "behaviours")
+    outcome = games["outcome"].to_numpy()
+    act_pos = pd.Index(actions.ids).get_indexer(behaviours.ids)
+    if (act_pos < 0).any():
+        raise ValueError(f"actions missing for {(act_pos < 0).sum()} games")
+
+    t = time.perf_counter()
+    clusterer = make_clusterer(params).fit(behaviours.X, outcome)
+    timings["umap_and_k_sweep_s"] = time.perf_counter() - t
+    timings.update(clusterer.timings_)
+    t = time.perf_counter()
+    e = params.embedding
+    act_embedder = BehaviourEmbedding(min(e.pca_components, actions.X.shape[1]), e.n_neighbors, e.min_dist,
+                                      e.n_components, e.n_epochs or None, params.seed).fit(actions.X[act_pos])
+    timings["umap_actions_s"] = time.perf_counter() - t
+    E, A = clusterer.embedding_, act_embedder.embedding_
+
+    t = time.perf_counter()
+    desc = describe_games(tracks, games, params)
+    timings["descriptors_s"] = time.perf_counter() - t
+    com = commitment_table(commitment_ids, curves)
+    frame = games.merge(desc, on="game_id", how="left")
+    frame["strategy"] = clusterer.labels_
+    frame = frame.merge(com[["game_id", "commitment"]], on="game_id", how="left")
+    if frame["commitment"].isna().any():
+        raise ValueError(f"commitment missing for {int(frame['commitment'].isna().sum())} games")
+    summary = summarise_strategies(frame, params)
+    label_of = dict(zip(summary["strategy"], summary["label"]))
+
+    strategies = pd.DataFrame({
+        "game_id": games["game_id"].astype(np.int64), "x": E[:, 0], "y": E[:, 1 % E.shape[1]],
+        "strategy": clusterer.labels_.astype(np.int32),
+        "strategy_label": [label_of[s] for s in clusterer.labels_],
+        "action_x": A[:, 0], "action_y": A[:, 1 % A.shape[1]], "outcome": outcome,
+    })
+    elbow = pd.DataFrame(clusterer.sweep_)
+
+    sep_b = separability(E, outcome, params.knn_neighbors, params.cv_folds, params.seed)
+    sep_a = separability(A, outcome, params.knn_neighbors, params.cv_folds, params.seed)
+    mw = compare_groups(frame["commitment"], frame["outcome"], MW_PAIRS)
+    pure = summary[summary["share_win"] >= 0.95]
+    metrics = {
+        "games": int(len(games)),
+        "outcomes": {o: int((outcome == o).sum()) for o in OUTCOMES},
+        "behaviour": {"method": params.behaviours.method, "length": behaviours.length,
+                      "channels": behaviours.channels, "dims": int(behaviours.X.shape[1])},
+        "separability": {"behaviours": sep_b, "actions": sep_a,
+                         "knn_gain_behaviours_over_actions": (None if sep_b["knn_accuracy"] is None
+                                                             else sep_b["knn_accuracy"] - sep_a["knn_accuracy"])},
+        "k": {"chosen": int(clusterer.n_clusters_), "knee": int(clusterer.knee_),
+              "elbow_candidates": [int(k) for k in clusterer.elbow_candidates_],
+              "forced": bool(params.k.force_k),
+              "outcome_entropy": weighted_outcome_entropy(clusterer.labels_, outcome)},
+        "elbow": {f"k{k:02d}": {"inertia": i, "outcome_entropy": h}
+                  for k, i, h in zip(elbow["k"], elbow["inertia"], elbow["outcome_entropy"])},
+        "strategies_win_share_ge_95": int(len(pure)),
+        "strategies": {f"s{int(r.strategy):02d}": {
+            "label": r.label, "games": int(r.games), "share_win": r.share_win,
+            "share_timeout_loss": r.share_timeout_loss, "share_max_dist_loss": r.share_max_dist_loss,
+            "behind_share": r.behind_share, "favourable_share": r.favourable_share,
+            "mean_initial_distance": r.mean_initial_distance, "mean_target_speed": r.mean_target_speed,
+            "median_commitment": r.median_commitment} for r in summary.itertuples()},
+        "labels": {lab: int((summary["label"] == lab).sum()) for lab in sorted(set(summary["label"]))},
+        "commitment": {
+            "horizon_step": params.commitment.horizon_step,
+            "median_by_outcome": {o: (float(frame.loc[frame["outcome"] == o, "commitment"].median())
+                                      if (frame["outcome"] == o).any() else None) for o in OUTCOMES},
+            "mann_whitney": mw,
+        },
+        "timings_s": {k: round(v, 2) for k, v in timings.items()},
+    }
+    log.info("k = %d; k-NN outcome accuracy: behaviours %s, actions %s; %d strategies with ≥ 95 %% wins",
+             clusterer.n_clusters_, sep_b["knn_accuracy"], sep_a["knn_accuracy"], len(pure))
+    return Introspection(clusterer, strategies, summary, elbow, desc, com, metrics, timings)
+
+
+def gallery_picks(strategies: pd.DataFrame, per_strategy: int, seed: int) -> dict[int, list[int]]:
+    """Up to ``per_strategy`` game ids per strategy, drawn with ``seed`` (sorted)."""
+    rng = np.random.default_rng(seed)
+    picks = {}
+    for s, g in strategies.groupby("strategy", sort=True):
+        ids = g["game_id"].to_numpy()
+        n = min(per_strategy, ids.size)
+        picks[int(s)] = sorted(int(i) for i in rng.choice(ids, n, replace=False)) if n else []
+    return picks

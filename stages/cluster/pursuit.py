@@ -1,0 +1,196 @@
+"""Stage cluster_pursuit: the pursuit agent's behaviours → strategies, descriptors and commitment.
+
+Reads data/record/pursuit_activations.parquet (702 actor activations per decision, one row group per
+game), data/record/pursuit_games.parquet and data/record/pursuit_steps.parquet (of the policy in
+``cluster.pursuit.policy``) and params.yaml (cluster.pursuit, simulate.pursuit.game). Writes
+data/cluster/pursuit_strategies.parquet, data/cluster/pursuit_commitment.parquet,
+data/cluster/pursuit_clusterer.joblib (the fitted :class:`~stages.cluster.strategies.StrategyClusterer`,
+joblib being scikit-learn's own persistence format), data/cluster/pursuit_gallery/ (one folder per
+strategy), metrics/cluster_pursuit.json and plots/cluster_pursuit/ (CSV series and Figures 17–21, 23–25).
+"""
+from __future__ import annotations
+
+import logging
+import shutil
+import time
+from pathlib import Path
+from typing import Iterator
+
+import joblib
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from tqdm import tqdm
+
+from stages import artifacts
+from stages.cluster import figures
+from stages.cluster.analysis import gallery_picks, introspect
+from stages.cluster.behaviours import assemble
+from stages.cluster.commitment import commitments
+from stages.params import ClusterPursuitParams, GameParams, load_params, to_dict
+from stages.record.activations import activation_schema
+from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
+
+log = logging.getLogger(__name__)
+OUT = artifacts.DATA_DIR / "cluster"
+PLOTS = artifacts.PLOTS_DIR / "cluster_pursuit"
+GALLERY = OUT / "pursuit_gallery"
+CLUSTERER = OUT / "pursuit_clusterer.joblib"
+TRACK_COLUMNS = ["game_id", "step", "pursuer_x", "pursuer_y", "pursuer_vx", "pursuer_vy", "target_vx", "target_vy",
+                 "accel", "dphi"]
+
+# record_pursuit's schema (stages.record.pursuit.ACTIVATIONS_SCHEMA), rebuilt here so this stage does not
+# import the DDPG policy code; a unit test checks the two agree.
+ACTIVATIONS_SCHEMA = activation_schema("pursuit_activations", 702)
+STRATEGIES_SCHEMA = artifacts.Schema("pursuit_strategies", 1, pa.schema([
+    ("game_id", pa.int64()), ("x", pa.float32()), ("y", pa.float32()), ("strategy", pa.int32()),
+    ("strategy_label", pa.string()), ("action_x", pa.float32()), ("action_y", pa.float32()),
+    ("outcome", pa.string()),
+]))
+COMMITMENT_SCHEMA = artifacts.Schema("pursuit_commitment", 1, pa.schema([
+    ("game_id", pa.int64()), ("commitment", pa.float64()), ("peak_start", pa.int32()),
+    ("horizon_starts", pa.list_(pa.int32())), ("volatility", pa.list_(pa.float64())),
+]))
+
+
+def iter_activations(path: Path, batch_games: int = 64) -> Iterator[tuple[int, np.ndarray]]:
+    """(game_id, steps × 702 float16 matrix) per game, a few row groups (= games) at a time."""
+    pf = pq.ParquetFile(path)
+    n = pf.num_row_groups
+    for lo in tqdm(range(0, n, batch_games), desc="activations", unit="batch", leave=False):
+        t = pf.read_row_groups(list(range(lo, min(lo + batch_games, n))), columns=["game_id", "activations"])
+        ids = t["game_id"].to_numpy()
+        col = t["activations"].combine_chunks()
+        values = col.values.to_numpy(zero_copy_only=False).reshape(len(ids), col.type.list_size)
+        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+        for a, b in zip(starts, np.r_[starts[1:], len(ids)]):
+            yield int(ids[a]), values[a:b]
+
+
+def read_filtered(name: str, schema: artifacts.Schema, policy: str, columns: list[str],
+                  game_ids: list[int] | None = None) -> pd.DataFrame:
+    """Rows of one policy (and some games) of a multi-policy artifact, its schema checked first."""
+    path = artifacts.artifact_path(name)
+    artifacts.read_table(path, schema, columns=[])              # schema and version check, no data
+    filters = [("policy", "==", policy)] + ([("game_id", "in", game_ids)] if game_ids is not None else [])
+    return pq.read_table(path, columns=columns, filters=filters).to_pandas()
+
+
+def split_tracks(steps: pd.DataFrame) -> dict[int, dict[str, np.ndarray]]:
+    """Per game id, its per-step arrays (rows sorted by step, the terminal row last)."""
+    steps = steps.sort_values(["game_id", "step"], kind="stable")
+    ids = steps["game_id"].to_numpy()
+    cols = {c: steps[c].to_numpy() for c in steps.columns if c != "game_id"}
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    return {int(ids[a]): {c: v[a:b] for c, v in cols.items()} for a, b in zip(starts, np.r_[starts[1:], len(ids)])}
+
+
+def action_items(tracks: dict[int, dict[str, np.ndarray]], game: GameParams) -> Iterator[tuple[int, np.ndarray]]:
+    """(game_id, steps × 2) actions per decision, scaled by their bounds to [−1, 1] like the tanh outputs."""
+    max_dphi = np.radians(game.turn_rate_deg) * game.dt
+    for gid, tr in tracks.items():
+        ok = ~np.isnan(tr["accel"])                                # drop the terminal row
+        yield gid, np.c_[tr["accel"][ok] / game.max_accel, tr["dphi"][ok] / max_dphi]
+
+
+def write_gallery(picks: dict[int, list[int]], labels: dict[int, str], games: pd.DataFrame,
+                  policy: str, game: GameParams, root: Path = GALLERY) -> int:
+    """One folder per strategy of trajectory images (Appendix); built beside ``root``, then swapped in."""
+    ids = sorted({i for v in picks.values() for i in v})
+    tracks = split_tracks(read_filtered("record/pursuit_steps", STEPS_SCHEMA, policy,
+                                        ["game_id", "step", "pursuer_x", "pursuer_y", "target_x", "target_y",
+                                         "est_x", "est_y", "cov"], ids)) if ids else {}
+    for tr in tracks.values():
+        tr["cov"] = np.stack(tr["cov"])
+    g = games.set_index("game_id")
+    tmp = root.with_name(f".{root.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)
+    count = 0
+    for s, gids in picks.items():
+        folder = tmp / f"strategy_{s:02d}_{labels[s].replace(' ', '-')}"
+        folder.mkdir(parents=True, exist_ok=True)
+        for gid in gids:
+            row = {"game_id": gid, **g.loc[gid].to_dict()}
+            fig = figures.gallery_image(tracks[gid], game, f"strategy {s} ({labels[s]}) · game {gid} · {row['outcome']}")
+            artifacts.save_figure(fig, folder / figures.gallery_name(row))
+            count += 1
+    shutil.rmtree(root, ignore_errors=True)
+    tmp.rename(root)
+    return count
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    params = load_params(ClusterPursuitParams, "cluster.pursuit")
+    game = load_params(GameParams, "simulate.pursuit.game")
+    meta = {"cluster": to_dict(params), "game": to_dict(game)}
+    timings = {}
+
+    games = read_filtered("record/pursuit_games", GAMES_SCHEMA, params.policy, GAMES_SCHEMA.arrow.names)
+    if games.empty:
+        raise artifacts.ArtifactError(f"data/record/pursuit_games.parquet: no games of policy {params.policy!r}")
+    acts_path = artifacts.artifact_path("record/pursuit_activations")
+    artifacts.read_table(acts_path, ACTIVATIONS_SCHEMA, columns=[])
+    recorded = (artifacts.read_params(acts_path) or {}).get("record", {}).get("activations_variant")
+    if recorded is not None and f"ddpg_{recorded}" != params.policy:
+        raise artifacts.ArtifactError(f"{acts_path}: holds the activations of ddpg_{recorded}, but "
+                                      f"cluster.pursuit.policy is {params.policy!r}")
+    b = params.behaviours
+    t = time.perf_counter()
+    behaviours = assemble(iter_activations(acts_path), b.length, b.method, game.max_steps)
+    timings["behaviour_assembly_s"] = time.perf_counter() - t
+    c = params.commitment
+    t = time.perf_counter()
+    com_ids, curves = commitments(iter_activations(acts_path), c.horizon_step, c.signed_channels, c.signed_mode,
+                                  c.signed_shift)
+    timings["commitment_s"] = time.perf_counter() - t
+    tracks = split_tracks(read_filtered("record/pursuit_steps", STEPS_SCHEMA, params.policy, TRACK_COLUMNS))
+    actions = assemble(action_items(tracks, game), b.length, b.method, game.max_steps)
+    log.info("behaviours %.1f s, commitment %.1f s", timings["behaviour_assembly_s"], timings["commitment_s"])
+
+    result = introspect(behaviours, actions, games, tracks, com_ids, curves, params)
+    result.metrics["timings_s"].update({k: round(v, 2) for k, v in timings.items()})
+
+    artifacts.write(pa.Table.from_pandas(result.strategies, preserve_index=False), "cluster/pursuit_strategies",
+                    STRATEGIES_SCHEMA, meta)
+    artifacts.write(pa.Table.from_pandas(result.commitment, preserve_index=False).select(COMMITMENT_SCHEMA.arrow.names),
+                    "cluster/pursuit_commitment", COMMITMENT_SCHEMA, meta)
+    with artifacts.atomic_path(CLUSTERER, suffix=".joblib") as tmp:
+        joblib.dump(result.clusterer, tmp)
+
+    frame = (result.strategies[["game_id", "strategy", "outcome"]]
+             .merge(result.commitment[["game_id", "commitment"]], on="game_id"))
+    s, summary = result.strategies, result.summary
+    mw = result.metrics["commitment"]["mann_whitney"]
+    sep = result.metrics["separability"]
+    artifacts.write_csv(result.elbow, PLOTS / "elbow.csv")
+    artifacts.write_csv(summary, PLOTS / "strategies.csv")
+    artifacts.write_csv(summary[["strategy", "label", "games", "behind_share", "favourable_share",
+                                 "mean_initial_distance", "mean_target_speed"]], PLOTS / "conditions_by_strategy.csv")
+    artifacts.write_csv(s.assign(strategy=s["strategy"].astype(str)), PLOTS / "embedding.csv")
+    artifacts.write_csv(frame, PLOTS / "commitment.csv")
+    artifacts.save_figure(figures.umap_by_outcome(s, sep["behaviours"], sep["actions"]), PLOTS / "fig17_umap_by_outcome.png")
+    artifacts.save_figure(figures.elbow(result.elbow), PLOTS / "fig18_elbow.png")
+    artifacts.save_figure(figures.strategy_outcomes(summary), PLOTS / "fig19_strategy_outcomes.png")
+    artifacts.save_figure(figures.umap_by_strategy(s, summary, result.clusterer.cluster_centers_),
+                          PLOTS / "fig20_umap_by_strategy.png")
+    artifacts.save_figure(figures.umap_by_condition(s, games), PLOTS / "fig21_umap_by_condition.png")
+    outcome_of = dict(zip(s["game_id"].astype(int), s["outcome"]))
+    artifacts.save_figure(figures.volatility_curves(result.commitment, outcome_of, params.max_volatility_curves,
+                                                    params.seed), PLOTS / "fig23_volatility.png")
+    artifacts.save_figure(figures.commitment_by_outcome(frame, mw), PLOTS / "fig24_commitment_by_outcome.png")
+    artifacts.save_figure(figures.commitment_by_strategy(frame, summary), PLOTS / "fig25_commitment_by_strategy.png")
+
+    t = time.perf_counter()
+    picks = gallery_picks(s, params.gallery_per_strategy, params.seed)
+    n_images = write_gallery(picks, dict(zip(summary["strategy"], summary["label"])), games, params.policy, game)
+    result.metrics["timings_s"]["gallery_s"] = round(time.perf_counter() - t, 2)
+    result.metrics["gallery_images"] = n_images
+    artifacts.write_metrics("cluster_pursuit", result.metrics)
+    log.info("k = %d; %d gallery images; timings %s", result.clusterer.n_clusters_, n_images,
+             result.metrics["timings_s"])
+
+
+if __name__ == "__main__":
+    main()
