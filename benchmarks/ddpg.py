@@ -5,7 +5,8 @@
     python -m benchmarks.ddpg profile               # where a short training run spends its time
 
 ``levers`` trains each configuration (JSON overrides of train.pursuit in params.yaml) on the same
-train scenarios for the same env steps and prints validation captures as training goes.
+train scenarios for the same env steps, prints validation captures as training goes, and the
+test-set captures of its best-validation checkpoint (as the train stage keeps).
 Needs ``data/simulate/pursuit_train.parquet`` (``dvc repro simulate_pursuit``).
 """
 from __future__ import annotations
@@ -67,13 +68,19 @@ def levers(args: argparse.Namespace) -> None:
         params, game, train, val = _setup({**overrides, "total_timesteps": args.steps})
         model = make_model(params, game, "full", train)
         policy = DDPGPolicy("x", model, "full")
-        t0, curve = time.perf_counter(), []
+        t0, curve, best = time.perf_counter(), [], (-1, None)
         while model.num_timesteps < args.steps:
             model.learn(args.every, reset_num_timesteps=model.num_timesteps == 0)
             wins = int((play_games(policy, val, game, record_steps=False).games["outcome"] == "win").sum())
             curve.append(f"{model.num_timesteps // 1000}k:{wins}")
+            if wins > best[0]:
+                best = (wins, {k: v.clone() for k, v in model.policy.state_dict().items()})
+        model.policy.load_state_dict(best[1])
+        test = {k: np.asarray(v) for k, v in artifacts.read("simulate/pursuit_test", SCENARIO_SCHEMA).to_pydict().items()}
+        test_wins = int((play_games(policy, test, game, record_steps=False).games["outcome"] == "win").sum())
         print(f"{json.dumps(overrides)}: captures of {len(val['seed'])} validation games  " + " ".join(curve)
-              + f"  ({(time.perf_counter() - t0) / 60:.1f} min)")
+              + f"; best-validation checkpoint captures {test_wins} of {len(test['seed'])} test games"
+              + f"  ({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)
 
 
 def profile(args: argparse.Namespace) -> None:
