@@ -56,7 +56,7 @@ def write_results(games: pd.DataFrame, params: RecordPursuitParams, plots: Path 
 
 
 def _play(policy, scenarios: dict, game: GameParams, params: RecordPursuitParams, batch_size: int,
-          steps_writer, activations_writer=None) -> pd.DataFrame:
+          steps_writer, activations_writer=None, plots: Path = PLOTS) -> pd.DataFrame:
     """Play one policy, streaming its steps (and activations) to the writers; its games table."""
     recorder_ctx = (recording(policy.actor, ACTIVATION_LAYERS, ACTIVATION_DIM)
                     if activations_writer is not None else contextlib.nullcontext())
@@ -75,7 +75,7 @@ def _play(policy, scenarios: dict, game: GameParams, params: RecordPursuitParams
         steps = pa.concat_tables(result.steps).to_pandas()
         wins = result.games.loc[result.games["outcome"] == "win", "game_id"].head(params.gallery_wins).tolist()
         artifacts.save_figure(plot_trajectories(steps, wins, game, f"First {len(wins)} {DDPG_FULL} wins (Figure 13)"),
-                              PLOTS / "ddpg_wins_trajectories.png")
+                              plots / "ddpg_wins_trajectories.png")
     log.info("%s: %d captures of %d games", policy.name, int((result.games["outcome"] == "win").sum()),
              len(result.games))
     return result.games
