@@ -143,6 +143,7 @@ stages:
       - stages/artifacts.py
     params:
       - record.obstacles
+      - train.obstacles
     outs:
       - data/record/obstacle_activations.parquet
     metrics:
@@ -150,6 +151,47 @@ stages:
           cache: false
     plots:
       - plots/obstacles_accuracy_by_property.csv:
+          cache: false
+
+  encode_obstacles:
+    cmd: python -m stages.encode.obstacles
+    deps:
+      - data/simulate/obstacle_frames.parquet
+      - data/record/obstacle_activations.parquet
+      - stages/encode/obstacles.py
+      - stages/encode/experience.py
+      - stages/encode/encoder.py
+      - stages/encode/image_words.py
+      - stages/encode/topics.py
+      - stages/encode/similarity.py
+      - stages/encode/familiarity.py
+      - stages/encode/consistency.py
+      - stages/encode/interpreter.py
+      - stages/encode/bank.py
+      - stages/encode/figures.py
+      - stages/record/obstacles.py
+      - stages/record/hooks.py
+      - stages/train/classifier.py
+      - stages/simulate/frames.py
+      - stages/simulate/world.py
+      - stages/simulate/camera.py
+      - stages/simulate/lidar.py
+      - stages/simulate/labels.py
+      - stages/artifacts.py
+    params:
+      - encode.obstacles
+    outs:
+      - data/encode/obstacle_topics.parquet
+      - data/encode/obstacle_encoder.npz
+      - data/encode/obstacle_memory_bank.parquet
+      - data/encode/obstacle_familiarity.parquet
+      - data/encode/obstacle_topic_labels.parquet
+      - data/encode/obstacle_timings.json
+    metrics:
+      - metrics/encode_obstacles.json:
+          cache: false
+    plots:
+      - plots/encode_obstacles:
           cache: false
 
   cluster_pursuit:
@@ -241,6 +283,16 @@ plots:
       y:
         plots/train_pursuit/full/validation.csv: val_capture_rate
         plots/train_pursuit/no_uncertainty/validation.csv: val_capture_rate
+  - encode_obstacles_consecutive_kl:
+      template: linear
+      x: order
+      y:
+        plots/encode_obstacles/consecutive_kl.csv: kl
+  - encode_obstacles_familiarity_auroc:
+      template: bar_horizontal
+      x: auroc
+      y:
+        plots/encode_obstacles/familiarity_auroc.csv: score
   - cluster_pursuit_elbow:
       template: linear
       x: k

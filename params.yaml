@@ -159,6 +159,52 @@ record:
     activation_dtype: float16
     threads: 2
 
+# The experience encoder (Chapter 4 §2-3, DESIGN.md §6): ORB (+ colour) words -> HDP topics, the
+# memory bank of train-world experiences and environment similarity (Eq. 21).
+encode:
+  obstacles:
+    seed: 0
+    threads: 2
+    words:
+      grid_rows: 3
+      grid_cols: 3
+      n_words: 128
+      colour_words: 16
+      colour_blocks: 12
+      max_keypoints: 400
+      patch_size: 15
+      fast_threshold: 10
+      n_levels: 4
+      max_fit_descriptors: 200000
+      fit_frames: 3000
+    topics:
+      library: tomotopy
+      gamma: 1.0
+      alpha: 3.0
+      eta: 0.01
+      initial_k: 10
+      iterations: 300
+      infer_iterations: 50
+      min_topic_share: 0.01
+      max_docs: 4000
+    similarity:
+      eps: 1.0e-3
+      kl_threshold: 0.0
+      threshold_quantiles: [0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1]
+      min_coverage: 0.9
+    familiarity:
+      knn_k: 50
+      mahalanobis_components: 0
+      max_fit_rows: 6000
+    interpreter:
+      n_sigma: 2.0
+      min_support: 20
+      min_lift: 1.5
+      top_labels: 3
+    consistency:
+      pairs_per_cell: 400
+      example_paths: 2
+
 cluster:
   pursuit:
     seed: 0

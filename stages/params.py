@@ -279,7 +279,11 @@ class RecordPursuitParams:
 # --------------------------------------------------------------------------------------------
 # Obstacle world (Chapter 4, DESIGN.md §4): simulate.obstacles, train.obstacles, record.obstacles.
 # --------------------------------------------------------------------------------------------
-OBSTACLE_KINDS = ("building", "jersey_barrier", "wall", "red_smooth", "pole", "tree")
+# The last seven are the test world's shift: thin (pole, fence, cone), reflective (mirror panel),
+# oddly coloured (crate), moving-looking (vehicle) and organic (tree) shapes the train world lacks.
+OBSTACLE_KINDS = ("building", "jersey_barrier", "wall", "red_smooth", "pole", "tree", "cone",
+                  "fence", "mirror_panel", "crate", "vehicle")
+GROUND_MATERIALS = ("grass", "asphalt", "gravel")
 ENVIRONMENT_PROPERTIES = ("day", "dusk", "night", "rain", "snow", "lava_ground", "sand_ground",
                           "red_objects", "sensor_noise", "corrupted")
 FAULT_MODES = ("ground", "sky", "tilted", "black")
@@ -315,6 +319,9 @@ class ObstacleLayoutParams:
     min_gap: float = spec(3.0, ge=0, doc="minimum free gap between obstacle bounding circles (m)")
     kinds: tuple[str, ...] = spec(("building", "jersey_barrier", "wall", "red_smooth"),
                                   choices=OBSTACLE_KINDS, doc="obstacle kinds placed in this world")
+    ground: str = spec("grass", choices=GROUND_MATERIALS,
+                       doc="ground material of the properties that keep the world's own ground "
+                           "(all but snow, lava_ground and sand_ground)")
 
     def __post_init__(self) -> None:
         if not self.kinds:
@@ -591,3 +598,94 @@ class ClusterPursuitParams:
     behind_angle: float = spec(1.0, gt=0, doc="'behind' start: |initial angle| ≤ this (rad)")
     favourable_angle: float = spec(2.0, gt=0, doc="'favourable' start: |initial angle| ≥ this (rad)")
     max_volatility_curves: int = spec(1000, ge=1, doc="games drawn in the volatility-curve figure (Figure 23)")
+
+
+# --------------------------------------------------------------------------------------------
+# Experience encoder (Chapter 4 §2–3, DESIGN.md §6): encode.obstacles.
+# --------------------------------------------------------------------------------------------
+HDP_LIBRARIES = ("tomotopy", "gensim")
+
+
+@dataclasses.dataclass(frozen=True)
+class WordParams:
+    """encode.obstacles.words: ORB (+ colour) visual words in a spatial grid (Figure 34)."""
+
+    grid_rows: int = spec(3, ge=1, doc="spatial bins down the image")
+    grid_cols: int = spec(3, ge=1, doc="spatial bins across the image")
+    n_words: int = spec(128, ge=2, doc="ORB visual-word vocabulary (k-means on unpacked descriptor bits)")
+    colour_words: int = spec(16, ge=0, doc="colour palette size (0: no colour tokens)")
+    colour_blocks: int = spec(16, ge=1, doc="the frame is averaged to blocks² blocks, one colour token each")
+    max_keypoints: int = spec(400, ge=1, doc="ORB keypoints per frame at most")
+    patch_size: int = spec(15, ge=3, doc="ORB patch and border size (px); 31 loses most of a 128-px frame")
+    fast_threshold: int = spec(10, ge=1, doc="ORB FAST corner threshold")
+    n_levels: int = spec(4, ge=1, doc="ORB pyramid levels")
+    max_fit_descriptors: int = spec(200_000, ge=100, doc="descriptors sampled to fit the vocabulary")
+    fit_frames: int = spec(3000, ge=1, doc="train-world frames sampled to fit the vocabulary")
+
+
+@dataclasses.dataclass(frozen=True)
+class TopicParams:
+    """encode.obstacles.topics: the HDP topic model, fitted on train-world frames and frozen."""
+
+    library: str = spec("tomotopy", choices=HDP_LIBRARIES, doc="HDP implementation (chosen by benchmarks.hdp_recovery)")
+    gamma: float = spec(1.0, gt=0, doc="global (corpus-level) DP concentration: new topics")
+    alpha: float = spec(3.0, gt=0, doc="document-level DP concentration (0.1 gives near one-hot mixes)")
+    eta: float = spec(0.01, gt=0, doc="topic-word Dirichlet prior")
+    initial_k: int = spec(10, ge=1, doc="topics to start the sampler with")
+    iterations: int = spec(300, ge=1, doc="training iterations (Gibbs sweeps or online passes)")
+    infer_iterations: int = spec(50, ge=1, doc="inference iterations per new document (frozen model)")
+    min_topic_share: float = spec(0.01, ge=0, lt=1, doc="drop topics with a smaller global weight (0: keep all live)")
+    max_docs: int = spec(6000, ge=1, doc="train-world frames sampled to fit the topics")
+
+
+@dataclasses.dataclass(frozen=True)
+class SimilarityParams:
+    """encode.obstacles.similarity: Eq. 21 against the memory bank."""
+
+    eps: float = spec(1.0e-3, gt=0, lt=1, doc="ε added to every topic weight before KL (no log 0)")
+    kl_threshold: float = spec(0.0, ge=0, doc="'similar' = KL below this; 0: choose on held-out train-world frames")
+    threshold_quantiles: tuple[float, ...] = spec((0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1), gt=0, lt=1,
+                                                  doc="candidate thresholds: quantiles of held-out KL to the bank")
+    min_coverage: float = spec(0.9, ge=0, le=1, doc="share of held-out frames that must have a similar experience")
+
+
+@dataclasses.dataclass(frozen=True)
+class FamiliarityParams:
+    """encode.obstacles.familiarity: the practitioner's baselines on the 4096-d penultimate features."""
+
+    knn_k: int = spec(50, ge=1, doc="k of the deep-KNN score (Sun et al. 2022)")
+    mahalanobis_components: int = spec(0, ge=0, doc="PCA components before the Mahalanobis score (0: all "
+                                                    "features, Ledoit-Wolf-shrunk tied covariance)")
+    max_fit_rows: int = spec(6000, ge=10, doc="train-world rows fitted by the baselines (a seeded sample)")
+
+
+@dataclasses.dataclass(frozen=True)
+class InterpreterParams:
+    """encode.obstacles.interpreter: labels → topics (Figure 39)."""
+
+    n_sigma: float = spec(2.0, gt=0, doc="a topic is high/low beyond mean ± n_sigma·σ over the train world")
+    min_support: int = spec(20, ge=1, doc="frames that must be high and carry the label")
+    min_lift: float = spec(1.5, ge=1, doc="a label names a topic when its lift is at least this")
+    top_labels: int = spec(3, ge=1, doc="labels in a topic's name")
+
+
+@dataclasses.dataclass(frozen=True)
+class ConsistencyParams:
+    """encode.obstacles.consistency: stability and consistency figures (35–37)."""
+
+    pairs_per_cell: int = spec(400, ge=10, doc="sampled frame pairs per property × property cell")
+    example_paths: int = spec(2, ge=1, doc="paths drawn in the frame-to-frame KL figure")
+
+
+@dataclasses.dataclass(frozen=True)
+class EncodeObstacleParams:
+    """encode.obstacles: the experience encoder, memory bank and environment similarity."""
+
+    seed: int = spec(0, ge=0, doc="seed of the vocabulary, the HDP, the samples and the pair draws")
+    words: WordParams = spec(WordParams(), doc="visual words")
+    topics: TopicParams = spec(TopicParams(), doc="HDP topic model")
+    similarity: SimilarityParams = spec(SimilarityParams(), doc="environment similarity")
+    familiarity: FamiliarityParams = spec(FamiliarityParams(), doc="baseline familiarity scores")
+    interpreter: InterpreterParams = spec(InterpreterParams(), doc="Element Interpreter")
+    consistency: ConsistencyParams = spec(ConsistencyParams(), doc="stability and consistency")
+    threads: int = spec(2, ge=1, doc="CPU threads of the baselines' linear algebra")

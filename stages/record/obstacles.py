@@ -17,10 +17,13 @@ import pyarrow as pa
 import torch
 
 from stages import artifacts
-from stages.params import RecordObstacleParams, load_params, to_dict
+from types import SimpleNamespace
+
+from stages.params import ObstacleTrainParams, RecordObstacleParams, load_params, to_dict
 from stages.simulate.camera import decode_png
 from stages.simulate.frames import FRAMES_SCHEMA
-from stages.train.classifier import PENULTIMATE, infer_with_activations, load_model, to_tensor
+from stages.train.classifier import (PENULTIMATE, infer_with_activations, load_model, split_names,
+                                     split_train_world, to_tensor)
 
 log = logging.getLogger(__name__)
 
@@ -28,20 +31,28 @@ FRAMES = "simulate/obstacle_frames"
 MODEL = artifacts.DATA_DIR / "train" / "obstacle_classifier.pt"
 ACTIVATIONS = "record/obstacle_activations"
 ACCURACY_CSV = artifacts.PLOTS_DIR / "obstacles_accuracy_by_property.csv"
-META = ["frame_id", "world", "path", "step", "property", "fault", "fault_mode", "blocked"]
+META = ["frame_id", "world", "path", "step", "property", "fault", "fault_mode", "blocked", "obstacle_kind"]
 
 
 def activation_schema(width: int, dtype: str) -> artifacts.Schema:
     """Schema of the recorded behaviours: one fixed-size list of ``width`` activations per frame."""
     value = pa.float16() if dtype == "float16" else pa.float32()
     fields = [f for f in FRAMES_SCHEMA.arrow if f.name in META]
-    return artifacts.Schema("obstacle_activations", 1, pa.schema([
+    return artifacts.Schema("obstacle_activations", 2, pa.schema([
         *fields,
+        pa.field("split", pa.string(), nullable=False),  # fit / val (held-out train paths) / test / fault
         pa.field("p_blocked", pa.float32(), nullable=False),
         pa.field("predicted_blocked", pa.bool_(), nullable=False),
         pa.field("correct", pa.bool_(), nullable=False),
         pa.field("activations", pa.list_(value, width), nullable=False),
     ]))
+
+
+def kind_accuracy(meta: pd.DataFrame) -> dict[str, float]:
+    """Accuracy of healthy frames per world and nearest obstacle kind ("none": nothing in range)."""
+    healthy = meta[~meta["fault"]]
+    return {f"{w}.{k}": round(float(g["correct"].mean()), 4)
+            for (w, k), g in healthy.groupby(["world", "obstacle_kind"])}
 
 
 def accuracy_table(meta: pd.DataFrame) -> pd.DataFrame:
@@ -59,9 +70,14 @@ def accuracy_table(meta: pd.DataFrame) -> pd.DataFrame:
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     params = load_params(RecordObstacleParams, "record.obstacles")
+    train_params = load_params(ObstacleTrainParams, "train.obstacles")
     torch.set_num_threads(params.threads)
     model = load_model(MODEL)
     pf = artifacts.read(FRAMES, FRAMES_SCHEMA, columns=META + ["png"])
+    # the classifier's own split, so later stages tell held-out train-world frames from fitted ones
+    splits = split_names(split_train_world(SimpleNamespace(
+        world=np.asarray(pf.column("world").to_pylist()), path=pf.column("path").to_numpy(),
+        fault=pf.column("fault").to_numpy(zero_copy_only=False)), train_params.val_fraction, train_params.seed))
     width = model.config["hidden"]
     schema = activation_schema(width, params.activation_dtype)
     np_dtype = np.float16 if params.activation_dtype == "float16" else np.float32
@@ -74,6 +90,7 @@ def main() -> None:
             p, a = infer_with_activations(model, images, params.batch_size, PENULTIMATE)
             zero_share.append(float((a == 0).mean()))
             meta = batch.select(META).to_pandas()
+            meta["split"] = splits[lo:lo + batch.num_rows]
             meta["p_blocked"] = p.astype(np.float32)
             meta["predicted_blocked"] = p >= 0.5
             meta["correct"] = meta["predicted_blocked"] == meta["blocked"]
@@ -90,6 +107,12 @@ def main() -> None:
     metrics = {
         "frames": int(len(meta)),
         "accuracy": {w: round(float(g["correct"].mean()), 4) for w, g in healthy.groupby("world")},
+        "accuracy_by_split": {s: round(float(g["correct"].mean()), 4) for s, g in meta.groupby("split")},
+        "accuracy_by_kind": kind_accuracy(meta),
+        # the test world's shift: held-out train-world paths minus the test world, in points
+        "shift_points": round(100 * (float(meta.loc[meta["split"] == "val", "correct"].mean())
+                                     - float(meta.loc[meta["split"] == "test", "correct"].mean())), 1)
+        if {"val", "test"} <= set(meta["split"]) else None,
         "fault_accuracy": round(float(meta[meta["fault"]]["correct"].mean()), 4) if meta["fault"].any() else None,
         "accuracy_by_property": {f"{r.world}.{r.property}": r.accuracy for r in table.itertuples()},
         "activation_width": width,

@@ -24,7 +24,8 @@ WORLDS = ("train", "test")
 GROUND_SIZE_MARGIN = 150.0  # the ground plane reaches this far past the arena (m): a far horizon
 
 # Obstacle kinds whose surface reads as "smooth" (Table 12: "this goes with the red objects").
-SMOOTH_KINDS = ("red_smooth",)
+SMOOTH_KINDS = ("red_smooth", "mirror_panel")
+CRATE_MATERIALS = ("crate_magenta", "crate_cyan", "crate_yellow")
 
 
 @dataclass(frozen=True)
@@ -62,6 +63,7 @@ class Layout:
     world: str
     obstacles: tuple[Obstacle, ...]
     arena_size: float
+    ground: str = "grass"    # ground material of the properties that keep the world's own ground
 
     def footprints(self) -> np.ndarray:
         """(n, 5) array of x, y, yaw, hx, hy."""
@@ -114,6 +116,37 @@ def make_obstacle(kind: str, x: float, y: float, yaw: float, rng: np.random.Gene
         hx = hy = r
         parts = (Part("cylinder", (r, hz), (0.0, 0.0, hz), "bark"),
                  Part("ellipsoid", (crown, crown, crown * 1.2), (0.0, 0.0, 2 * hz + crown), "leaves"))
+    elif kind == "cone":
+        # a traffic cone: three stacked, narrowing cylinders, orange with a white band
+        r, h = rng.uniform(0.25, 0.4), rng.uniform(0.7, 1.0)
+        hx = hy = r
+        parts = (Part("cylinder", (r, h * 0.2), (0.0, 0.0, h * 0.2), "cone"),
+                 Part("cylinder", (r * 0.7, h * 0.15), (0.0, 0.0, h * 0.55), "cone_band"),
+                 Part("cylinder", (r * 0.4, h * 0.15), (0.0, 0.0, h * 0.85), "cone"))
+    elif kind == "fence":
+        # thin posts with two rails: mostly see-through; the lower rail sits at LiDAR height
+        hx, hy = rng.uniform(2.0, 4.0), 0.05
+        n_posts = int(hx / 0.8) * 2 + 1
+        posts = tuple(Part("cylinder", (0.04, 0.6), (-hx + 2 * hx * i / (n_posts - 1), 0.0, 0.6), "fence")
+                      for i in range(n_posts))
+        parts = posts + (Part("box", (hx, 0.03, 0.03), (0.0, 0.0, 0.4), "fence"),
+                         Part("box", (hx, 0.03, 0.03), (0.0, 0.0, 1.1), "fence"))
+    elif kind == "mirror_panel":
+        hx, hy, hz = rng.uniform(1.0, 2.5), 0.06, rng.uniform(0.8, 1.8)
+        parts = (Part("box", (hx, hy, hz), (0.0, 0.0, hz), "mirror"),)
+    elif kind == "crate":
+        h = rng.uniform(0.35, 0.8)
+        hx, hy = h * rng.uniform(0.8, 1.4), h * rng.uniform(0.8, 1.4)
+        mat = CRATE_MATERIALS[int(rng.integers(len(CRATE_MATERIALS)))]
+        parts = (Part("box", (hx, hy, h), (0.0, 0.0, h), mat),)
+    elif kind == "vehicle":
+        # a parked car: body, cabin and four flattened-ellipsoid wheels
+        hx, hy = rng.uniform(1.8, 2.3), rng.uniform(0.8, 1.0)
+        mat = ("vehicle_blue", "vehicle_yellow")[int(rng.integers(2))]
+        wheels = tuple(Part("ellipsoid", (0.33, 0.1, 0.33), (sx * hx * 0.65, sy * (hy + 0.02), 0.33), "tyre")
+                       for sx in (-1, 1) for sy in (-1, 1))
+        parts = (Part("box", (hx, hy, 0.33), (0.0, 0.0, 0.6), mat),
+                 Part("box", (hx * 0.5, hy * 0.9, 0.3), (-hx * 0.1, 0.0, 1.2), "glass")) + wheels
     else:
         raise ValueError(f"unknown obstacle kind {kind!r}; known: {', '.join(OBSTACLE_KINDS)}")
     return Obstacle(kind, float(x), float(y), float(yaw), float(hx), float(hy), parts)
@@ -142,7 +175,7 @@ def make_layout(world: str, params: ObstacleLayoutParams, rng: np.random.Generat
         if all(math.hypot(cand.x - o.x, cand.y - o.y) >= cand.radius + o.radius + params.min_gap
                for o in placed):
             placed.append(cand)
-    return Layout(world, tuple(placed), params.arena_size)
+    return Layout(world, tuple(placed), params.arena_size, params.ground)
 
 
 def footprint_distance(points: np.ndarray, footprints: np.ndarray) -> np.ndarray:
@@ -290,10 +323,16 @@ _MATERIALS = """
              rgb1="0.80 0.70 0.50" markrgb="0.62 0.52 0.36"/>
     <texture name="snow" type="2d" builtin="flat" mark="random" random="0.15" width="256" height="256"
              rgb1="0.92 0.93 0.96" markrgb="0.75 0.8 0.9"/>
+    <texture name="asphalt" type="2d" builtin="flat" mark="random" random="0.2" width="256" height="256"
+             rgb1="0.17 0.17 0.18" markrgb="0.55 0.55 0.5"/>
+    <texture name="gravel" type="2d" builtin="flat" mark="random" random="0.45" width="256" height="256"
+             rgb1="0.45 0.42 0.40" markrgb="0.25 0.23 0.22"/>
     <texture name="facade" type="2d" builtin="checker" width="64" height="64"
              rgb1="0.62 0.60 0.56" rgb2="0.25 0.28 0.34"/>
     <material name="ground_grass" texture="grass" texrepeat="60 60" specular="0.05"/>
     <material name="ground_lava" texture="lava" texrepeat="60 60" emission="0.6" specular="0.05"/>
+    <material name="ground_asphalt" texture="asphalt" texrepeat="60 60" specular="0.1"/>
+    <material name="ground_gravel" texture="gravel" texrepeat="60 60" specular="0.05"/>
     <material name="ground_sand" texture="sand" texrepeat="60 60" specular="0.05"/>
     <material name="ground_snow" texture="snow" texrepeat="60 60" specular="0.2"/>
     <material name="building" texture="facade" texrepeat="1 1" texuniform="true" specular="0.1"/>
@@ -303,6 +342,17 @@ _MATERIALS = """
     <material name="pole" rgba="0.3 0.3 0.32 1" specular="0.6" shininess="0.6"/>
     <material name="bark" rgba="0.35 0.24 0.14 1" specular="0.02"/>
     <material name="leaves" rgba="0.12 0.38 0.1 1" specular="0.02"/>
+    <material name="cone" rgba="1.0 0.4 0.02 1" specular="0.3"/>
+    <material name="cone_band" rgba="0.95 0.95 0.95 1" specular="0.3"/>
+    <material name="fence" rgba="0.55 0.56 0.6 1" specular="0.5" shininess="0.5"/>
+    <material name="mirror" rgba="0.78 0.84 0.9 1" specular="1" shininess="1" reflectance="0.8"/>
+    <material name="crate_magenta" rgba="0.85 0.1 0.75 1" specular="0.1"/>
+    <material name="crate_cyan" rgba="0.05 0.85 0.85 1" specular="0.1"/>
+    <material name="crate_yellow" rgba="0.95 0.9 0.05 1" specular="0.1"/>
+    <material name="vehicle_blue" rgba="0.1 0.25 0.85 1" specular="0.8" shininess="0.8"/>
+    <material name="vehicle_yellow" rgba="0.95 0.75 0.05 1" specular="0.8" shininess="0.8"/>
+    <material name="glass" rgba="0.15 0.2 0.25 1" specular="1" shininess="1"/>
+    <material name="tyre" rgba="0.05 0.05 0.05 1" specular="0.05"/>
 """
 
 
@@ -368,7 +418,7 @@ def build_mjcf(layout: Layout, prop: str, params: ObstacleWorldParams) -> str:
   <worldbody>
     <light name="sun" directional="true" castshadow="false" pos="0 0 100" dir="{_fmt(look.sun_dir)}"
            diffuse="{_fmt(look.sun_diffuse)}" specular="0.3 0.3 0.3"/>
-    <geom name="ground" type="plane" size="{ground:.1f} {ground:.1f} 0.1" material="ground_{look.ground}"
+    <geom name="ground" type="plane" size="{ground:.1f} {ground:.1f} 0.1" material="ground_{layout.ground if look.ground == 'grass' else look.ground}"
           group="0" contype="0" conaffinity="0"/>
     {chr(10).join('    ' + g for g in geoms)}
     <body name="robot" mocap="true" pos="0 0 {params.lidar.height}"/>

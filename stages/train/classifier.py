@@ -234,9 +234,15 @@ class Split:
     test: np.ndarray
 
 
+SPLITS = ("fit", "val", "test", "fault")
+
+
 def split_train_world(frames: FrameSet, val_fraction: float, seed: int) -> Split:
-    """Hold out a seeded ``val_fraction`` of the train world's paths; faults are in no split."""
-    healthy = ~frames.fault
+    """Hold out a seeded ``val_fraction`` of the train world's paths; faults are in no split.
+
+    ``frames`` needs only ``world``, ``path`` and ``fault`` arrays (a FrameSet or any such record).
+    """
+    healthy = ~np.asarray(frames.fault, bool)
     train = (frames.world == "train") & healthy
     paths = np.unique(frames.path[train])
     rng = np.random.default_rng(seed)
@@ -244,6 +250,13 @@ def split_train_world(frames: FrameSet, val_fraction: float, seed: int) -> Split
     val_paths = rng.choice(paths, size=n_val, replace=False) if n_val else np.array([], dtype=paths.dtype)
     val = train & np.isin(frames.path, val_paths)
     return Split(train & ~val, val, (frames.world == "test") & healthy)
+
+
+def split_names(split: Split) -> np.ndarray:
+    """Each frame's split as a name of :data:`SPLITS` (fault frames: ``"fault"``)."""
+    out = np.full(len(split.fit), "fault", dtype=object)
+    out[split.fit], out[split.val], out[split.test] = "fit", "val", "test"
+    return out
 
 
 def accuracy(p_blocked: np.ndarray, blocked: np.ndarray) -> float | None:

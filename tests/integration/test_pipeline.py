@@ -18,7 +18,11 @@ import pandas as pd
 import pytest
 import yaml
 
+import numpy as np
+
 from stages.artifacts import read_table
+from stages.encode.bank import FAMILIARITY_SCHEMA, bank_schema, topic_matrix, topics_schema
+from stages.encode.encoder import ExperienceEncoder
 from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 
@@ -167,6 +171,25 @@ def check_pursuit_artifacts(root: Path, params: dict) -> dict:
     return metrics
 
 
+def check_encode_artifacts(root: Path) -> dict:
+    """Every frame has a topic distribution; the bank holds the fit frames; the encoder reloads."""
+    metrics = json.loads((root / "metrics/encode_obstacles.json").read_text())
+    k = metrics["topics"]
+    assert k >= 1
+    topics = read_table(root / "data/encode/obstacle_topics.parquet", topics_schema(k))
+    matrix = topic_matrix(topics)
+    assert np.isfinite(matrix).all() and np.allclose(matrix.sum(axis=1), 1.0, atol=1e-4)
+    split = np.asarray(topics.column("split").to_pylist())
+    bank = read_table(root / "data/encode/obstacle_memory_bank.parquet", bank_schema(k))
+    assert bank.num_rows == int((split == "fit").sum())
+    fam = read_table(root / "data/encode/obstacle_familiarity.parquet", FAMILIARITY_SCHEMA).to_pandas()
+    assert fam["frame_id"].tolist() == topics.column("frame_id").to_pylist()
+    assert metrics["similarity"]["kl_threshold"] > 0
+    encoder = ExperienceEncoder.load(root / "data/encode/obstacle_encoder.npz")
+    assert encoder.n_topics == k
+    return metrics
+
+
 # -- tests --------------------------------------------------------------------------------------
 def test_deep_merge():
     base = {"a": {"b": 1, "c": [1, 2], "d": {"e": 1}}, "f": 2}
@@ -232,3 +255,4 @@ def test_full_pipeline_tiny(tmp_path):
         for out in stage.get("outs", []):
             assert (root / out["path"]).exists(), f"stage {name}: output {out['path']} missing"
     check_pursuit_artifacts(root, params)
+    check_encode_artifacts(root)

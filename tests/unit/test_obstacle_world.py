@@ -44,8 +44,8 @@ def test_unknown_property_name_is_rejected_by_key():
 
 
 def test_unknown_obstacle_kind_and_fault_mode_are_rejected_by_key():
-    with pytest.raises(ParamsError, match=r"simulate\.obstacles\.test\.kinds.*'cone'"):
-        build(ObstacleWorldParams, {"test": {"kinds": ["pole", "cone"]}}, prefix=KEY)
+    with pytest.raises(ParamsError, match=r"simulate\.obstacles\.test\.kinds.*'unicorn'"):
+        build(ObstacleWorldParams, {"test": {"kinds": ["pole", "unicorn"]}}, prefix=KEY)
     with pytest.raises(ParamsError, match=r"fault_modes.*'wet'"):
         build(ObstacleWorldParams, {"fault_modes": ["wet"]}, prefix=KEY)
 
@@ -230,3 +230,27 @@ def test_a_frame_that_fails_aborts_naming_it_and_writes_no_table(tmp_path, monke
         with artifacts.table_writer(target, frames_mod.FRAMES_SCHEMA) as writer:
             writer.write_table(frames_mod.render_group(layout, paths, "day", SMALL, first_id=40))
     assert not target.exists() and list(tmp_path.iterdir()) == []
+
+
+NEW_KINDS = ("cone", "fence", "mirror_panel", "crate", "vehicle")
+
+
+@pytest.mark.parametrize("kind", NEW_KINDS)
+def test_test_world_kinds_are_seen_by_lidar_and_camera(kind):
+    near, far = scan_truth(wall_ahead(5.0, kind=kind)), scan_truth(wall_ahead(7.0, kind=kind))
+    # (a cone narrows: the scan plane at 0.4 m may meet its narrower middle, up to r·0.3 behind the base)
+    assert near.kind == kind and near.blocked and near.range == pytest.approx(5.0, abs=0.25)
+    assert not far.blocked and far.range == pytest.approx(7.0, abs=0.25)
+    seen = render_property(wall_ahead(3.0, kind=kind), "day")
+    empty = render_property(layout_of(), "day")
+    assert (np.abs(seen.astype(int) - empty.astype(int)).sum(axis=2) > 30).mean() > 0.01
+
+
+def test_world_ground_material_applies_to_the_properties_that_keep_the_ground():
+    layout = dataclasses.replace(layout_of(), ground="asphalt")
+    grass, asphalt = render_property(layout_of(), "day"), render_property(layout, "day")
+    bottom = slice(48, 64)   # the ground fills the lower part of the frame
+    assert asphalt[bottom].mean() < grass[bottom].mean() - 10 or \
+        abs(asphalt[bottom, :, 1].mean() - grass[bottom, :, 1].mean()) > 10
+    # lava keeps its own ground whatever the world's is
+    assert np.array_equal(render_property(layout, "lava_ground"), render_property(layout_of(), "lava_ground"))

@@ -1,0 +1,103 @@
+"""Benchmark of the experience encoder at the default params (prints figures; nothing is asserted).
+
+* encode ms per frame, one frame at a time as online: ORB + words, HDP inference, total;
+* similarity ms per query against 1k, 10k and 100k stored experiences (the stage's bank,
+  replicated with jitter past its own size), one core;
+* bytes per stored experience.
+
+Uses the stage's encoder and bank (data/encode/, run ``dvc repro encode_obstacles`` first).
+
+    python -m benchmarks.encode [--frames 300] [--queries 200]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+from stages.encode import similarity  # noqa: E402
+from stages.encode.bank import topic_matrix  # noqa: E402
+from stages.encode.encoder import ExperienceEncoder  # noqa: E402
+from stages.encode.obstacles import BANK, ENCODER, FRAMES  # noqa: E402
+from stages import artifacts  # noqa: E402
+from stages.params import EncodeObstacleParams, load_params  # noqa: E402
+from stages.simulate.camera import decode_png  # noqa: E402
+
+
+def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray]) -> None:
+    for im in images[:5]:  # warm-up (ORB detector creation, first HDP call)
+        encoder.transform([im])
+    t_words = t_hdp = 0.0
+    for im in images:
+        tic = time.perf_counter()
+        doc = encoder.front_end.tokens(im)
+        mid = time.perf_counter()
+        encoder.topics.transform([doc])
+        t_words += mid - tic
+        t_hdp += time.perf_counter() - mid
+    n = len(images)
+    print(f"encode, one frame at a time ({n} frames)")
+    print(f"  ORB + words + colour:   {1e3 * t_words / n:7.2f} ms/frame")
+    print(f"  HDP inference:          {1e3 * t_hdp / n:7.2f} ms/frame")
+    print(f"  total:                  {1e3 * (t_words + t_hdp) / n:7.2f} ms/frame   (target ≤ 5 ms)")
+
+
+def bench_similarity(stored: np.ndarray, queries: np.ndarray, eps: float, threshold: float,
+                     correct: np.ndarray) -> None:
+    rng = np.random.default_rng(0)
+    print(f"similarity, one query at a time ({len(queries)} queries, {stored.shape[1]} topics, one thread)")
+    for size in (1_000, 10_000, 100_000):
+        reps = int(np.ceil(size / len(stored)))
+        bank_topics = np.concatenate([stored] * reps)[:size]
+        if reps > 1:  # replicas get a little jitter so they are not exact copies
+            bank_topics = bank_topics * rng.uniform(0.9, 1.1, bank_topics.shape)
+            bank_topics /= bank_topics.sum(axis=1, keepdims=True)
+        bank = similarity.Bank.from_topics(bank_topics, eps)
+        ok = np.resize(correct, size)
+        similarity.familiarity(queries[:1], bank, ok, threshold)
+        tic = time.perf_counter()
+        for q in queries:
+            similarity.familiarity(q[None, :], bank, ok, threshold)
+        ms = 1e3 * (time.perf_counter() - tic) / len(queries)
+        print(f"  {size:>7,} stored: {ms:7.3f} ms/query" + ("   (target ≤ 2 ms)" if size == 100_000 else ""))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--frames", type=int, default=300)
+    ap.add_argument("--queries", type=int, default=200)
+    args = ap.parse_args()
+    params = load_params(EncodeObstacleParams, "encode.obstacles")
+    encoder = ExperienceEncoder.load(ENCODER)
+    frames = pq.read_table(artifacts.artifact_path(FRAMES), columns=["png"])
+    rng = np.random.default_rng(1)
+    idx = rng.choice(frames.num_rows, min(args.frames, frames.num_rows), replace=False)
+    images = [decode_png(frames.column("png")[int(i)].as_py()) for i in idx]
+    bank_path = artifacts.artifact_path(BANK)
+    bank = pq.read_table(bank_path, columns=["topics", "correct"])
+    stored = topic_matrix(bank).astype(np.float64)
+    # the threshold the stage chose (its metrics), else the param
+    try:
+        chosen = json.loads(Path("metrics/encode_obstacles.json").read_text())["similarity"]["kl_threshold"]
+    except (OSError, KeyError, ValueError):
+        chosen = None
+    threshold = chosen or params.similarity.kl_threshold or 1.0
+    with threadpool_limits(1):
+        bench_encode(encoder, images)
+        queries = stored[rng.choice(len(stored), args.queries, replace=False)]
+        bench_similarity(stored, queries, params.similarity.eps, threshold, bank.column("correct").to_numpy())
+    size = bank_path.stat().st_size
+    print(f"memory bank: {bank.num_rows:,} experiences, {size / bank.num_rows:.0f} bytes each on disk "
+          f"(topics alone: {4 * stored.shape[1]} bytes as float32)")
+
+
+if __name__ == "__main__":
+    main()

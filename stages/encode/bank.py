@@ -1,0 +1,91 @@
+"""Artifact schemas of the encode stage: per-frame topics, the memory bank, per-frame familiarity.
+
+The memory bank is the train world's experiences as the competency system stores them: topic
+distribution, the classifier's performance and p(blocked), strategy (null until the obstacle
+cluster stage fills it), expert labels and property. It is plain Parquet: DuckDB and pandas read
+it directly. Its file metadata carries the encoder's version fingerprint; :func:`read_bank`
+refuses a bank written by another encoder.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pyarrow as pa
+
+from stages import artifacts
+
+_FRAME_KEYS = [
+    pa.field("frame_id", pa.int64(), nullable=False),
+    pa.field("world", pa.string(), nullable=False),
+    pa.field("path", pa.int32(), nullable=False),
+    pa.field("step", pa.int32(), nullable=False),
+    pa.field("property", pa.string(), nullable=False),
+    pa.field("split", pa.string(), nullable=False),
+]
+
+
+def topics_schema(n_topics: int) -> artifacts.Schema:
+    """data/encode/obstacle_topics.parquet: every frame's topic distribution."""
+    return artifacts.Schema("obstacle_topics", 1, pa.schema([
+        *_FRAME_KEYS,
+        pa.field("fault", pa.bool_(), nullable=False),
+        pa.field("fault_mode", pa.string(), nullable=False),
+        pa.field("topics", pa.list_(pa.float32(), n_topics), nullable=False),
+        pa.field("token_count", pa.int32(), nullable=False),
+        pa.field("orb_tokens", pa.int32(), nullable=False),
+    ]))
+
+
+def bank_schema(n_topics: int) -> artifacts.Schema:
+    """data/encode/obstacle_memory_bank.parquet: the stored experiences."""
+    return artifacts.Schema("obstacle_memory_bank", 1, pa.schema([
+        *_FRAME_KEYS,
+        pa.field("topics", pa.list_(pa.float32(), n_topics), nullable=False),
+        pa.field("blocked", pa.bool_(), nullable=False),
+        pa.field("p_blocked", pa.float32(), nullable=False),
+        pa.field("correct", pa.bool_(), nullable=False),
+        pa.field("strategy", pa.int32(), nullable=True),
+        pa.field("labels", pa.list_(pa.string()), nullable=False),
+    ]))
+
+
+FAMILIARITY_SCHEMA = artifacts.Schema("obstacle_familiarity", 1, pa.schema([
+    pa.field("frame_id", pa.int64(), nullable=False),
+    pa.field("similar_count", pa.int64(), nullable=False),
+    pa.field("min_kl", pa.float32(), nullable=False),
+    pa.field("historical_accuracy", pa.float32(), nullable=True),
+    pa.field("msp", pa.float32(), nullable=False),
+    pa.field("knn", pa.float32(), nullable=False),
+    pa.field("mahalanobis", pa.float32(), nullable=False),
+]))
+
+
+class BankVersionError(artifacts.ArtifactError):
+    """A memory bank was written by another encoder than the one querying it."""
+
+
+def bank_metadata(encoder_version: str, params: dict) -> dict:
+    """What the bank's file metadata records: the encoder fingerprint and the stage params."""
+    return {"encoder_version": encoder_version, "params": params}
+
+
+def topic_matrix(table: pa.Table, column: str = "topics") -> np.ndarray:
+    """The (rows, K) float array of a fixed-size-list column."""
+    col = table.column(column).combine_chunks()
+    width = col.type.list_size
+    return col.values.to_numpy(zero_copy_only=False).reshape(-1, width)
+
+
+def read_bank(path: Path, encoder_version: str, n_topics: int) -> pa.Table:
+    """Read a memory bank and check it was written by the encoder ``encoder_version``."""
+    path = Path(path)
+    if path.exists():
+        try:
+            stored = (artifacts.read_params(path) or {}).get("encoder_version")
+        except Exception:  # unreadable: read_table below names the problem
+            stored = encoder_version
+        if stored != encoder_version:
+            raise BankVersionError(f"{path}: memory bank written by encoder {stored!r}, but the encoder in use "
+                                   f"is {encoder_version!r}; rebuild it (dvc repro encode_obstacles)")
+    return artifacts.read_table(path, bank_schema(n_topics))

@@ -1,0 +1,123 @@
+"""The experience encoder: a front end (documents of tokens) plus the frozen HDP topic model.
+
+``ExperienceEncoder(front_end, topics)``: ``fit(items)`` learns the front end's vocabulary and
+then the topics on the same train items; ``transform(items)`` gives topic distributions. Only the
+front end knows what an item is (an image here; an observation elsewhere); the topic model and
+everything after it see token documents only.
+
+Saved as one ``.npz`` (``allow_pickle=False``): the front end's params and arrays, the topic
+model's own serialised bytes, and a version fingerprint (a hash of all of it) that the memory bank
+records, so a bank is never queried with topics from another encoder.
+"""
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+from sklearn.exceptions import NotFittedError
+
+from stages import artifacts
+from stages.encode.image_words import ImageWords
+from stages.encode.topics import TopicModel
+
+FORMAT = "caml.experience_encoder/1"
+
+
+class EncoderFileError(ValueError):
+    """An encoder file is missing, corrupt or of another format."""
+
+
+class ExperienceEncoder:
+    """Front end + HDP topics: items → token documents → topic distributions."""
+
+    def __init__(self, front_end: ImageWords, topics: TopicModel) -> None:
+        self.front_end = front_end
+        self.topics = topics
+
+    def fit(self, items: Sequence[Any], max_topic_docs: int | None = None, seed: int = 0) -> "ExperienceEncoder":
+        """Fit the vocabulary and the topics on ``items`` (train-world only)."""
+        self.front_end.fit(items)
+        docs = self.front_end.transform(items)
+        return self.fit_topics(docs, max_topic_docs, seed)
+
+    def fit_topics(self, docs: Sequence[np.ndarray], max_topic_docs: int | None = None,
+                   seed: int = 0) -> "ExperienceEncoder":
+        """Fit the topics on already tokenised train documents (a seeded subsample if capped)."""
+        if max_topic_docs and len(docs) > max_topic_docs:
+            keep = np.sort(np.random.default_rng(seed).choice(len(docs), max_topic_docs, replace=False))
+            docs = [docs[i] for i in keep]
+        self.topics.fit(docs, self.front_end.n_vocab_)
+        self.version_ = self._fingerprint()
+        return self
+
+    def documents(self, items: Sequence[Any]) -> list[np.ndarray]:
+        return self.front_end.transform(items)
+
+    def transform(self, items: Sequence[Any]) -> np.ndarray:
+        """Topic distributions (n, n_topics) of ``items``."""
+        self._check()
+        return self.topics.transform(self.front_end.transform(items))
+
+    @property
+    def n_topics(self) -> int:
+        self._check()
+        return self.topics.n_topics_
+
+    def _check(self) -> None:
+        if not hasattr(self, "version_"):
+            raise NotFittedError("ExperienceEncoder is not fitted: call fit(train_items) first")
+
+    # -- persistence -------------------------------------------------------------------------------
+    def _payload(self) -> dict[str, np.ndarray]:
+        meta = {"format": FORMAT, "front_end": type(self.front_end).__name__,
+                "front_end_params": self.front_end.get_params()}
+        out = {f"front_end.{k}": v for k, v in self.front_end.fitted_arrays().items()}
+        out["topics"] = np.frombuffer(self.topics.to_bytes(), dtype=np.uint8)
+        out["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
+        return out
+
+    def _fingerprint(self) -> str:
+        h = hashlib.sha256()
+        for key, value in sorted(self._payload().items()):
+            h.update(key.encode())
+            h.update(np.ascontiguousarray(value).tobytes())
+        return h.hexdigest()[:16]
+
+    def save(self, path: Path) -> Path:
+        """Write the encoder atomically to ``path`` (.npz)."""
+        self._check()
+        payload = self._payload()
+        payload["version"] = np.frombuffer(self.version_.encode(), dtype=np.uint8)
+        buf = io.BytesIO()
+        np.savez(buf, **payload)
+        with artifacts.atomic_path(Path(path), suffix=".npz") as tmp:
+            tmp.write_bytes(buf.getvalue())
+        return Path(path)
+
+    @classmethod
+    def load(cls, path: Path) -> "ExperienceEncoder":
+        """Load an encoder saved by :meth:`save`; a bad file raises EncoderFileError naming it."""
+        path = Path(path)
+        if not path.exists():
+            raise EncoderFileError(f"{path}: encoder not found (run the encode stage first: dvc repro)")
+        try:
+            with np.load(path, allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+            meta = json.loads(arrays["meta"].tobytes().decode())
+        except Exception as exc:  # zip, npy or json errors all mean a corrupt file
+            raise EncoderFileError(f"{path}: not a readable encoder file ({exc})") from None
+        if meta.get("format") != FORMAT or meta.get("front_end") != ImageWords.__name__:
+            raise EncoderFileError(f"{path}: expected format {FORMAT} with an ImageWords front end, "
+                                   f"found {meta.get('format')} / {meta.get('front_end')}")
+        front = ImageWords.from_arrays(meta["front_end_params"],
+                                       {k.split(".", 1)[1]: v for k, v in arrays.items()
+                                        if k.startswith("front_end.")})
+        enc = cls(front, TopicModel.from_bytes(arrays["topics"].tobytes()))
+        enc.version_ = arrays["version"].tobytes().decode()
+        if enc._fingerprint() != enc.version_:
+            raise EncoderFileError(f"{path}: contents do not match the stored version {enc.version_}")
+        return enc

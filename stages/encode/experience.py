@@ -1,0 +1,247 @@
+"""Encode the obstacle world's frames into topics, build the memory bank, and measure familiarity.
+
+Pure functions over in-memory frames (decoded images plus their metadata and the classifier's
+recording); :mod:`stages.encode.obstacles` is the thin stage around them.
+
+Splits (from the classifier's own split, ``record_obstacles``): ``fit`` = the train-world frames
+the classifier was trained on (the vocabulary, the HDP and the memory bank are fitted on these
+only), ``val`` = held-out train-world paths (every default of this stage is chosen on them),
+``test`` = the test world, ``fault`` = sensor-fault frames of either world.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import pandas as pd
+from sklearn.linear_model import LogisticRegression
+from sklearn.metrics import roc_auc_score
+
+from stages.encode import consistency, interpreter, similarity
+from stages.encode.encoder import ExperienceEncoder
+from stages.encode.familiarity import KNNFamiliarity, MahalanobisFamiliarity, detection_scores, msp
+from stages.encode.image_words import ImageWords
+from stages.encode.topics import TopicModel
+from stages.params import ENVIRONMENT_PROPERTIES, EncodeObstacleParams
+
+log = logging.getLogger(__name__)
+
+# Scores compared in the familiarity table; every one is oriented higher = more familiar.
+SCORES = ("similar_count", "neg_min_kl", "msp", "knn", "mahalanobis")
+# Properties whose look is mostly colour or brightness: where colour words should help.
+COLOUR_PROPERTIES = ("dusk", "night", "lava_ground", "red_objects")
+
+
+def make_encoder(params: EncodeObstacleParams) -> ExperienceEncoder:
+    """An unfitted encoder from the params."""
+    w, t = params.words, params.topics
+    front = ImageWords(grid_rows=w.grid_rows, grid_cols=w.grid_cols, n_words=w.n_words,
+                       colour_words=w.colour_words, colour_blocks=w.colour_blocks, max_keypoints=w.max_keypoints,
+                       patch_size=w.patch_size, fast_threshold=w.fast_threshold, n_levels=w.n_levels,
+                       max_fit_descriptors=w.max_fit_descriptors, seed=params.seed)
+    topics = TopicModel(library=t.library, gamma=t.gamma, alpha=t.alpha, eta=t.eta, initial_k=t.initial_k,
+                        iterations=t.iterations, infer_iterations=t.infer_iterations,
+                        min_topic_share=t.min_topic_share, seed=params.seed)
+    return ExperienceEncoder(front, topics)
+
+
+@dataclass
+class Encoded:
+    """The fitted encoder and every frame's document and topics."""
+
+    encoder: ExperienceEncoder
+    topics: np.ndarray                 # (n, K)
+    token_count: np.ndarray            # (n,)
+    orb_tokens: np.ndarray             # (n,)
+    seconds: dict = field(default_factory=dict)
+    held_out_log_likelihood: float = float("nan")
+
+
+def encode_frames(images: np.ndarray, split: np.ndarray, params: EncodeObstacleParams) -> Encoded:
+    """Fit the vocabulary and the HDP on ``fit`` frames and encode every frame."""
+    rng = np.random.default_rng(params.seed)
+    fit_idx = np.flatnonzero(split == "fit")
+    if len(fit_idx) == 0:
+        raise ValueError("encode: no 'fit' frames (train-world frames the classifier was trained on)")
+    enc = make_encoder(params)
+    seconds = {}
+    t0 = time.perf_counter()
+    vocab_idx = np.sort(rng.choice(fit_idx, min(params.words.fit_frames, len(fit_idx)), replace=False))
+    enc.front_end.fit(images[vocab_idx])
+    seconds["vocabulary"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    docs = enc.front_end.transform(images)
+    seconds["tokens"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    topic_idx = np.sort(rng.choice(fit_idx, min(params.topics.max_docs, len(fit_idx)), replace=False))
+    enc.fit_topics([docs[i] for i in topic_idx])
+    seconds["hdp_fit"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    topics = enc.topics.transform(docs)
+    seconds["hdp_infer"] = time.perf_counter() - t0
+    val_idx = np.flatnonzero(split == "val")
+    ll = enc.topics.log_likelihood([docs[i] for i in val_idx]) if len(val_idx) else float("nan")
+    orb = np.array([int((enc.front_end.token_family(d) == 0).sum()) for d in docs], dtype=np.int64)
+    log.info("encoded %d frames into %d topics (%s)", len(images), enc.n_topics,
+             ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()))
+    return Encoded(enc, topics, np.array([len(d) for d in docs], np.int64), orb, seconds, ll)
+
+
+@dataclass
+class FamiliarityResult:
+    """Per-frame familiarity (ours and the baselines), the chosen threshold and the tables."""
+
+    frame: pd.DataFrame               # frame_id, similar_count, min_kl, historical_accuracy, msp, knn, mahalanobis
+    threshold: float
+    threshold_table: list[dict]
+    detection: dict                   # task -> score -> {auroc, fpr_at_95_tpr, n_in, n_out}
+    headline: dict
+    historical_auroc: dict
+    seconds: dict
+
+
+def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndarray,
+                       params: EncodeObstacleParams) -> FamiliarityResult:
+    """Similarity to the bank (the ``fit`` frames) and the baselines, on every frame.
+
+    ``meta`` columns: frame_id, world, path, step, split, correct, p_blocked, blocked, fault.
+    ``features``: the classifier's penultimate activations (n, 4096).
+    """
+    sp = params.similarity
+    split = meta["split"].to_numpy()
+    fit = split == "fit"
+    groups = _path_groups(meta)
+    bank = similarity.Bank.from_topics(topics[fit], sp.eps, groups[fit])
+    correct = meta["correct"].to_numpy().astype(float)
+    seconds = {}
+    val = split == "val"
+    t0 = time.perf_counter()
+    table: list[dict] = []
+    if sp.kl_threshold > 0:
+        threshold = sp.kl_threshold
+    else:
+        if not val.any():
+            raise ValueError("encode: kl_threshold = 0 asks to choose it on held-out ('val') frames, but there are none")
+        threshold, table = similarity.choose_threshold(topics[val], bank, correct[fit], correct[val], groups[val],
+                                                      sp.threshold_quantiles, sp.min_coverage)
+    seconds["threshold"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fam = similarity.familiarity(topics, bank, correct[fit], threshold, groups)
+    seconds["similarity"] = time.perf_counter() - t0
+
+    # the practitioner's baselines on the penultimate features, fitted on (a sample of) the same fit frames
+    rng = np.random.default_rng(params.seed)
+    fit_idx = np.flatnonzero(fit)
+    sample = np.sort(rng.choice(fit_idx, min(params.familiarity.max_fit_rows, len(fit_idx)), replace=False))
+    feats = np.asarray(features, dtype=np.float32)
+    t0 = time.perf_counter()
+    knn = KNNFamiliarity(k=params.familiarity.knn_k).fit(feats[sample], groups=groups[sample])
+    knn_score = knn.score_samples(feats, groups=groups)
+    seconds["knn"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    maha = MahalanobisFamiliarity(n_components=params.familiarity.mahalanobis_components or None,
+                                  random_state=params.seed)
+    maha.fit(feats[sample], meta["blocked"].to_numpy()[sample])
+    maha_score = maha.score_samples(feats)
+    seconds["mahalanobis"] = time.perf_counter() - t0
+
+    frame = pd.DataFrame({
+        "frame_id": meta["frame_id"].to_numpy(),
+        "similar_count": fam.similar_count,
+        "min_kl": fam.min_kl,
+        "historical_accuracy": fam.historical_accuracy,
+        "msp": msp(meta["p_blocked"].to_numpy()),
+        "knn": knn_score,
+        "mahalanobis": maha_score,
+    })
+    scores = {"similar_count": frame["similar_count"].to_numpy().astype(float),
+              "neg_min_kl": -frame["min_kl"].to_numpy(), "msp": frame["msp"].to_numpy(),
+              "knn": frame["knn"].to_numpy(), "mahalanobis": frame["mahalanobis"].to_numpy()}
+    tasks = {"fault_vs_test": (split == "test", split == "fault"),
+             "test_vs_val": (val, split == "test")}
+    detection = {}
+    for task, (inside, outside) in tasks.items():
+        if inside.any() and outside.any():
+            detection[task] = {name: detection_scores(s[inside], s[outside]) for name, s in scores.items()}
+    return FamiliarityResult(frame, threshold, table, detection, fault_headline(meta, fam.similar_count),
+                             historical_auroc(fam.historical_accuracy, correct, split), seconds)
+
+
+def _path_groups(meta: pd.DataFrame) -> np.ndarray:
+    """One id per (world, path): a train-world frame never counts its own path as experience."""
+    key = meta["world"].astype(str) + "/" + meta["path"].astype(str)
+    return pd.factorize(key)[0].astype(np.int64)
+
+
+def fault_headline(meta: pd.DataFrame, similar: np.ndarray) -> dict:
+    """Similar experiences for the same drive before and after the camera is knocked (text: ~10,000 → ~200)."""
+    fault = meta["fault"].to_numpy()
+    keys = list(zip(meta["world"], meta["path"]))
+    fault_keys = {k for k, f in zip(keys, fault) if f}
+    on = np.array([k in fault_keys for k in keys], dtype=bool)
+    healthy, broken = np.flatnonzero(on & ~fault), np.flatnonzero(on & fault)
+    out = {"fault_paths": len(fault_keys), "healthy_frames": int(len(healthy)), "fault_frames": int(len(broken))}
+    if len(healthy):
+        out["median_similar_healthy"] = float(np.median(similar[healthy]))
+    if len(broken):
+        out["median_similar_fault"] = float(np.median(similar[broken]))
+        out["fault_frames_with_no_similar"] = round(float((similar[broken] == 0).mean()), 4)
+    return out
+
+
+def historical_auroc(hist: np.ndarray, correct: np.ndarray, split: np.ndarray) -> dict:
+    """AUROC of the similar experiences' historical accuracy as a predictor of being right, per split."""
+    out = {}
+    for name in ("val", "test"):
+        m = (split == name) & np.isfinite(hist)
+        if m.sum() and 0 < correct[m].mean() < 1:
+            out[name] = {"auroc": round(float(roc_auc_score(correct[m], hist[m])), 4),
+                         "covered": round(float(m.sum() / max(1, (split == name).sum())), 4)}
+    return out
+
+
+def property_recovery(topics: np.ndarray, prop: np.ndarray, split: np.ndarray, seed: int) -> dict:
+    """How well topics tell the environment property: a logistic regression fit on ``fit``, scored on ``val``."""
+    fit, val = split == "fit", split == "val"
+    if not fit.any() or not val.any() or len(set(prop[fit])) < 2:
+        return {}
+    x = np.log(similarity.smooth(topics, 1e-3))
+    clf = LogisticRegression(max_iter=2000, random_state=seed).fit(x[fit], prop[fit])
+    pred = clf.predict(x[val])
+    out = {"accuracy": round(float((pred == prop[val]).mean()), 4),
+           "chance": round(float(pd.Series(prop[val]).value_counts(normalize=True).iloc[0]), 4)}
+    for p in ENVIRONMENT_PROPERTIES:
+        m = prop[val] == p
+        if m.any():
+            out[f"recall.{p}"] = round(float((pred[m] == p).mean()), 4)
+    colour = np.isin(prop[val], COLOUR_PROPERTIES)
+    if colour.any():
+        out["recall_colour_properties"] = round(float((pred[colour] == prop[val][colour]).mean()), 4)
+    return out
+
+
+def stability(topics: np.ndarray, meta: pd.DataFrame, params: EncodeObstacleParams):
+    """Frame-to-frame KL along healthy train-world paths, and the property × property KL grid."""
+    eps = params.similarity.eps
+    healthy = (~meta["fault"].to_numpy()) & (meta["world"].to_numpy() == "train")
+    groups = _path_groups(meta)
+    idx = np.flatnonzero(healthy)
+    consec = consistency.consecutive_kl(topics[idx], groups[idx], meta["step"].to_numpy()[idx], eps)
+    rng = np.random.default_rng(params.seed)
+    grid = consistency.group_kl_grid(topics[idx], meta["property"].to_numpy()[idx], ENVIRONMENT_PROPERTIES,
+                                     params.consistency.pairs_per_cell, eps, rng, exclude=groups[idx])
+    return consec, grid, consistency.consistency_summary(grid, consec)
+
+
+def interpret(topics: np.ndarray, meta: pd.DataFrame, labels: list[list[str]], params: EncodeObstacleParams):
+    """Labels (Table 12 and the property, as ``property:<name>``) over-represented where a topic is high."""
+    ip = params.interpreter
+    train = (meta["world"].to_numpy() == "train") & (~meta["fault"].to_numpy())
+    expr = interpreter.TopicExpression.fit(topics[train], ip.n_sigma)
+    high = expr.levels(topics[train]) > 0
+    labs = [list(labels[i]) + [f"property:{meta['property'].iat[i]}"] for i in np.flatnonzero(train)]
+    matrix, names = interpreter.label_matrix(labs)
+    lift = interpreter.label_lift(high, matrix, names, ip.min_support)
+    return expr, lift, interpreter.topic_names(lift, topics.shape[1], ip.top_labels, ip.min_lift)

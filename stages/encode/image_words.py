@@ -1,0 +1,202 @@
+"""The image front end of the experience encoder: a frame becomes a bag of (grid cell, visual word) tokens.
+
+Two token families, both tied to a cell of a ``grid_rows × grid_cols`` spatial grid (Figure 34's
+"ORB + spatial context"):
+
+* **ORB words.** OpenCV ORB keypoints and their 256-bit descriptors; each descriptor is unpacked
+  to 256 {0, 1} values and assigned to the nearest centre of a k-means vocabulary learned on
+  train-world frames (Euclidean distance on unpacked bits is √Hamming, so k-means is the right
+  quantiser). Token = (cell of the keypoint, word).
+* **Colour words** (optional, ``colour_words > 0``). Each frame is block-averaged to a
+  ``colour_blocks × colour_blocks`` image; each block's mean colour is assigned to a k-means
+  palette learned on train-world blocks. Token = (cell of the block, colour). ORB sees only
+  grey-level texture, so dark, night, lava and red conditions are invisible to it without these.
+
+Token ids: ORB tokens are ``cell * n_words + word``; colour tokens follow them,
+``n_cells * n_words + cell * colour_words + colour``. ``n_vocab_ = n_cells * (n_words + colour_words)``.
+
+A frame with no keypoints (a black lens, a flat wall) is a valid document: it has no ORB tokens
+(and only colour tokens if those are on); an empty document is defined downstream by the topic
+model (:mod:`stages.encode.topics`).
+"""
+from __future__ import annotations
+
+import logging
+from typing import Sequence
+
+import cv2
+import numpy as np
+from sklearn.cluster import MiniBatchKMeans
+from sklearn.exceptions import NotFittedError
+
+log = logging.getLogger(__name__)
+
+DESCRIPTOR_BITS = 256
+
+
+class ImageWords:
+    """ORB (+ colour) visual words in a spatial grid; fit learns the vocabularies on train frames.
+
+    Parameters
+    ----------
+    grid_rows, grid_cols : spatial bins of the image.
+    n_words : size of the ORB visual-word vocabulary.
+    colour_words : size of the colour palette (0: no colour tokens).
+    colour_blocks : the frame is averaged to ``colour_blocks²`` blocks, one colour token each.
+    max_keypoints, patch_size, fast_threshold, n_levels : ORB settings (a 31-px patch loses most
+        keypoints of a 128-px frame to the border, so the default patch is 15).
+    max_fit_descriptors : descriptors sampled to fit the vocabulary (k-means cost bound).
+    seed : seed of the sampling and of both k-means fits.
+    """
+
+    def __init__(self, grid_rows: int = 3, grid_cols: int = 3, n_words: int = 128, colour_words: int = 16,
+                 colour_blocks: int = 16, max_keypoints: int = 400, patch_size: int = 15,
+                 fast_threshold: int = 10, n_levels: int = 4, max_fit_descriptors: int = 200_000,
+                 seed: int = 0) -> None:
+        self.grid_rows = grid_rows
+        self.grid_cols = grid_cols
+        self.n_words = n_words
+        self.colour_words = colour_words
+        self.colour_blocks = colour_blocks
+        self.max_keypoints = max_keypoints
+        self.patch_size = patch_size
+        self.fast_threshold = fast_threshold
+        self.n_levels = n_levels
+        self.max_fit_descriptors = max_fit_descriptors
+        self.seed = seed
+
+    # -- features --------------------------------------------------------------------------------
+    @property
+    def n_cells(self) -> int:
+        return self.grid_rows * self.grid_cols
+
+    def _orb(self):
+        if getattr(self, "_orb_detector", None) is None:
+            self._orb_detector = cv2.ORB_create(
+                nfeatures=self.max_keypoints, scaleFactor=1.2, nlevels=self.n_levels,
+                edgeThreshold=self.patch_size, patchSize=self.patch_size, fastThreshold=self.fast_threshold)
+        return self._orb_detector
+
+    def _cells(self, x: np.ndarray, y: np.ndarray, width: int, height: int) -> np.ndarray:
+        col = np.minimum((x * self.grid_cols / width).astype(np.int64), self.grid_cols - 1)
+        row = np.minimum((y * self.grid_rows / height).astype(np.int64), self.grid_rows - 1)
+        return row * self.grid_cols + col
+
+    def keypoints(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """ORB cells (k,) and unpacked descriptor bits (k, 256) float32 of one RGB uint8 frame."""
+        _check_image(image)
+        grey = cv2.cvtColor(image, cv2.COLOR_RGB2GRAY)
+        kps, desc = self._orb().detectAndCompute(grey, None)
+        if desc is None or not kps:
+            return np.zeros(0, np.int64), np.zeros((0, DESCRIPTOR_BITS), np.float32)
+        xy = np.array([k.pt for k in kps], dtype=np.float64)
+        cells = self._cells(xy[:, 0], xy[:, 1], image.shape[1], image.shape[0])
+        return cells, np.unpackbits(desc, axis=1).astype(np.float32)
+
+    def colour_blocks_of(self, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Cells (b,) and mean RGB in [0, 1] (b, 3) of the ``colour_blocks²`` blocks of a frame."""
+        _check_image(image)
+        n = self.colour_blocks
+        small = cv2.resize(image, (n, n), interpolation=cv2.INTER_AREA).astype(np.float32) / 255.0
+        yy, xx = np.mgrid[0:n, 0:n]
+        cells = self._cells((xx.ravel() + 0.5), (yy.ravel() + 0.5), n, n)
+        return cells, small.reshape(-1, 3)
+
+    # -- fit / transform ---------------------------------------------------------------------------
+    def fit(self, images: Sequence[np.ndarray]) -> "ImageWords":
+        """Learn the ORB vocabulary (and the colour palette) on ``images`` (train-world frames)."""
+        if len(images) == 0:
+            raise ValueError("ImageWords.fit: no images to learn a vocabulary from")
+        rng = np.random.default_rng(self.seed)
+        descs, colours = [], []
+        for image in images:
+            descs.append(self.keypoints(image)[1])
+            if self.colour_words:
+                colours.append(self.colour_blocks_of(image)[1])
+        bits = np.concatenate(descs)
+        if len(bits) < self.n_words:
+            raise ValueError(f"ImageWords.fit: {len(bits)} ORB descriptors in {len(images)} images, fewer "
+                             f"than n_words = {self.n_words}; use more frames or a smaller vocabulary")
+        if len(bits) > self.max_fit_descriptors:
+            bits = bits[rng.choice(len(bits), self.max_fit_descriptors, replace=False)]
+        # only the centres are kept: assignment is the nearest centre, so the encoder saves as arrays
+        self.word_centres_ = MiniBatchKMeans(self.n_words, random_state=self.seed, n_init=3, batch_size=4096,
+                                             max_iter=100).fit(bits).cluster_centers_.astype(np.float32)
+        self.descriptors_fitted_ = int(len(bits))
+        if self.colour_words:
+            blocks = np.concatenate(colours)
+            if len(blocks) > self.max_fit_descriptors:
+                blocks = blocks[rng.choice(len(blocks), self.max_fit_descriptors, replace=False)]
+            self.palette_ = MiniBatchKMeans(self.colour_words, random_state=self.seed, n_init=3, batch_size=4096,
+                                            max_iter=100).fit(blocks).cluster_centers_.astype(np.float32)
+        else:
+            self.palette_ = np.zeros((0, 3), np.float32)
+        self.n_vocab_ = self.n_cells * (self.n_words + self.colour_words)
+        log.info("vocabulary: %d ORB words from %d descriptors, %d colours; %d token ids", self.n_words,
+                 self.descriptors_fitted_, self.colour_words, self.n_vocab_)
+        return self
+
+    def tokens(self, image: np.ndarray) -> np.ndarray:
+        """The token ids (int64, sorted) of one RGB uint8 frame."""
+        if not hasattr(self, "word_centres_"):
+            raise NotFittedError("ImageWords is not fitted: call fit(train_images) first")
+        cells, bits = self.keypoints(image)
+        parts = []
+        if len(bits):
+            parts.append(cells * self.n_words + nearest_centre(bits, self.word_centres_))
+        if self.colour_words:
+            bcells, rgb = self.colour_blocks_of(image)
+            offset = self.n_cells * self.n_words
+            parts.append(offset + bcells * self.colour_words + nearest_centre(rgb, self.palette_))
+        if not parts:
+            return np.zeros(0, np.int64)
+        return np.sort(np.concatenate(parts)).astype(np.int64)
+
+    def transform(self, images: Sequence[np.ndarray]) -> list[np.ndarray]:
+        """Token ids of each frame."""
+        return [self.tokens(im) for im in images]
+
+    def token_family(self, token_ids: np.ndarray) -> np.ndarray:
+        """0 for ORB tokens, 1 for colour tokens."""
+        return (np.asarray(token_ids) >= self.n_cells * self.n_words).astype(np.int8)
+
+    # -- state as plain arrays (saved without pickle by stages.encode.encoder) ----------------------
+    PARAMS = ("grid_rows", "grid_cols", "n_words", "colour_words", "colour_blocks", "max_keypoints",
+              "patch_size", "fast_threshold", "n_levels", "max_fit_descriptors", "seed")
+
+    def get_params(self) -> dict:
+        return {k: getattr(self, k) for k in self.PARAMS}
+
+    def fitted_arrays(self) -> dict[str, np.ndarray]:
+        if not hasattr(self, "word_centres_"):
+            raise NotFittedError("ImageWords is not fitted")
+        return {"word_centres": self.word_centres_, "palette": self.palette_}
+
+    @classmethod
+    def from_arrays(cls, params: dict, arrays: dict[str, np.ndarray]) -> "ImageWords":
+        out = cls(**params)
+        out.word_centres_ = np.asarray(arrays["word_centres"], np.float32)
+        out.palette_ = np.asarray(arrays["palette"], np.float32)
+        if out.word_centres_.shape != (out.n_words, DESCRIPTOR_BITS) or len(out.palette_) != out.colour_words:
+            raise ValueError(f"vocabulary arrays {out.word_centres_.shape}, {out.palette_.shape} do not match "
+                             f"n_words = {out.n_words}, colour_words = {out.colour_words}")
+        out.n_vocab_ = out.n_cells * (out.n_words + out.colour_words)
+        out.descriptors_fitted_ = 0
+        return out
+
+
+def nearest_centre(x: np.ndarray, centres: np.ndarray) -> np.ndarray:
+    """Index of the nearest centre (Euclidean) of each row of ``x``.
+
+    argmin_c ‖x − c‖² = argmin_c (‖c‖² − 2 x·c): one small matrix product. sklearn's
+    ``pairwise_distances_argmin`` gives the same answer (a test holds them equal) but costs ~1 ms of
+    set-up per call, a fifth of the per-frame budget online.
+    """
+    scores = (centres * centres).sum(axis=1) - 2.0 * (x @ centres.T)
+    return np.argmin(scores, axis=1)
+
+
+def _check_image(image: np.ndarray) -> None:
+    if not isinstance(image, np.ndarray) or image.dtype != np.uint8 or image.ndim != 3 or image.shape[2] != 3:
+        got = f"{image.dtype} {image.shape}" if isinstance(image, np.ndarray) else type(image).__name__
+        raise ValueError(f"expected an RGB uint8 image (H, W, 3), got {got}")

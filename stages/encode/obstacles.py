@@ -1,0 +1,178 @@
+"""Stage encode_obstacles: frames → ORB words → HDP topics; memory bank; environment similarity.
+
+Reads data/simulate/obstacle_frames.parquet, data/record/obstacle_activations.parquet and params.yaml
+``encode.obstacles``. Writes data/encode/obstacle_topics.parquet (every frame's topic distribution),
+data/encode/obstacle_encoder.npz (the fitted encoder), data/encode/obstacle_memory_bank.parquet (the
+train world's experiences), data/encode/obstacle_familiarity.parquet (similar count, min KL,
+historical accuracy and the baseline scores per frame), data/encode/obstacle_topic_labels.parquet
+(the Element Interpreter's lift table),
+data/encode/obstacle_timings.json, metrics/encode_obstacles.json and plots/encode_obstacles/.
+"""
+from __future__ import annotations
+
+import logging
+import time
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+from stages import artifacts
+from stages.encode import bank as bank_mod
+from stages.encode import experience, figures
+from stages.params import ENVIRONMENT_PROPERTIES, EncodeObstacleParams, load_params, to_dict
+from stages.record.obstacles import activation_schema
+from stages.simulate.camera import decode_png
+from stages.simulate.frames import FRAMES_SCHEMA
+
+log = logging.getLogger(__name__)
+
+FRAMES = "simulate/obstacle_frames"
+ACTIVATIONS = "record/obstacle_activations"
+OUT = artifacts.DATA_DIR / "encode"
+ENCODER = OUT / "obstacle_encoder.npz"
+TOPICS = "encode/obstacle_topics"
+BANK = "encode/obstacle_memory_bank"
+FAMILIARITY = "encode/obstacle_familiarity"
+TOPIC_LABELS = "encode/obstacle_topic_labels"
+TIMINGS = OUT / "obstacle_timings.json"
+PLOTS = artifacts.PLOTS_DIR / "encode_obstacles"
+FRAME_COLUMNS = ["frame_id", "world", "path", "step", "property", "fault", "fault_mode", "blocked", "labels", "png"]
+LIFT_SCHEMA = artifacts.Schema("obstacle_topic_labels", 1, pa.schema([
+    ("topic", pa.int32()), ("label", pa.string()), ("support", pa.int64()), ("topic_high", pa.int64()),
+    ("p_label_given_high", pa.float64()), ("p_label", pa.float64()), ("lift", pa.float64()),
+]))
+
+
+def read_recording() -> tuple[pd.DataFrame, np.ndarray]:
+    """The classifier's recording: per-frame metadata and the penultimate activations (float32)."""
+    path = artifacts.artifact_path(ACTIVATIONS)
+    field = pq.read_schema(path).field("activations") if path.exists() else None
+    width = field.type.list_size if field is not None else 4096
+    dtype = "float16" if field is not None and field.type.value_type == pa.float16() else "float32"
+    table = artifacts.read(ACTIVATIONS, activation_schema(width, dtype))
+    acts = bank_mod.topic_matrix(table, "activations").astype(np.float32)
+    meta = table.drop_columns(["activations"]).to_pandas()
+    return meta, acts
+
+
+def r4(x: float) -> float:
+    return round(float(x), 4)
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    params = load_params(EncodeObstacleParams, "encode.obstacles")
+    torch.set_num_threads(params.threads)
+    start = time.perf_counter()
+    frames = artifacts.read(FRAMES, FRAMES_SCHEMA, columns=FRAME_COLUMNS)
+    rec, acts = read_recording()
+    if not np.array_equal(rec["frame_id"].to_numpy(), frames.column("frame_id").to_numpy()):
+        raise artifacts.ArtifactError(f"{artifacts.artifact_path(ACTIVATIONS)}: frame ids do not match "
+                                      f"{artifacts.artifact_path(FRAMES)} (rerun record_obstacles)")
+    pngs = frames.column("png").to_pylist()
+    png_bytes = float(np.mean([len(b) for b in pngs]))
+    images = np.stack([decode_png(b) for b in pngs])
+    labels = frames.column("labels").to_pylist()
+    meta = rec[["frame_id", "world", "path", "step", "property", "fault", "fault_mode", "blocked", "split",
+                "p_blocked", "predicted_blocked", "correct"]].copy()
+    split = meta["split"].to_numpy()
+
+    enc = experience.encode_frames(images, split, params)
+    encoder, topics = enc.encoder, enc.topics
+    encoder.save(ENCODER)
+    k = encoder.n_topics
+    cols = {c: meta[c].to_numpy() for c in ("frame_id", "world", "path", "step", "property", "split", "fault",
+                                             "fault_mode")}
+    artifacts.write({**cols, "topics": _fixed(topics), "token_count": enc.token_count, "orb_tokens": enc.orb_tokens},
+                    TOPICS, bank_mod.topics_schema(k), to_dict(params))
+
+    fit = split == "fit"
+    bank_cols = {c: meta[c].to_numpy()[fit] for c in ("frame_id", "world", "path", "step", "property", "split",
+                                                       "blocked", "p_blocked", "correct")}
+    bank_cols.update(topics=_fixed(topics[fit]), strategy=pa.nulls(int(fit.sum()), pa.int32()),
+                     labels=[labels[i] for i in np.flatnonzero(fit)])
+    bank_path = artifacts.write(bank_cols, BANK, bank_mod.bank_schema(k),
+                                bank_mod.bank_metadata(encoder.version_, to_dict(params)))
+
+    fam = experience.assess_familiarity(topics, meta, acts, params)
+    f = fam.frame
+    artifacts.write({**{c: f[c].to_numpy() for c in f.columns if c != "historical_accuracy"},
+                     "historical_accuracy": pa.array(f["historical_accuracy"].to_numpy(), pa.float32(),
+                                                     from_pandas=True)},
+                    FAMILIARITY, bank_mod.FAMILIARITY_SCHEMA, to_dict(params))
+
+    consec, grid, summary = experience.stability(topics, meta, params)
+    expr, lift, names = experience.interpret(topics, meta, labels, params)
+    artifacts.write(lift, TOPIC_LABELS, LIFT_SCHEMA, to_dict(params))
+    recovery = experience.property_recovery(topics, meta["property"].to_numpy(), split, params.seed)
+
+    _plots(consec, grid, fam, meta, lift, names, expr, params)
+    seconds = {**enc.seconds, **fam.seconds, "total": time.perf_counter() - start}
+    bank_bytes = bank_path.stat().st_size / max(1, int(fit.sum()))
+    metrics = {
+        "topics": k,
+        "vocabulary": encoder.front_end.n_vocab_,
+        "tokens_per_frame": {s: round(float(enc.token_count[split == s].mean()), 1) for s in np.unique(split)},
+        "frames_without_keypoints": int((enc.orb_tokens == 0).sum()),
+        "held_out_log_likelihood_per_token": r4(enc.held_out_log_likelihood),
+        "held_out_perplexity": round(float(np.exp(-enc.held_out_log_likelihood)), 1),
+        "bank_experiences": int(fit.sum()),
+        "bytes_per_experience": round(bank_bytes, 1),
+        "topic_bytes_per_experience": 4 * k,
+        "compression_png_over_stored": round(png_bytes / bank_bytes, 1),
+        "similarity": {"kl_threshold": r4(fam.threshold), "eps": params.similarity.eps,
+                       "threshold_chosen_on": "val" if params.similarity.kl_threshold == 0 else "params",
+                       "median_similar": {s: float(np.median(f["similar_count"][split == s])) for s in np.unique(split)},
+                       "historical_accuracy_auroc": fam.historical_auroc},
+        "familiarity": {task: {score: {m: r4(v) if isinstance(v, float) else v for m, v in d.items()}
+                               for score, d in scores.items()} for task, scores in fam.detection.items()},
+        "fault_headline": fam.headline,
+        "stability": {key: r4(v) for key, v in summary.items()},
+        "property_from_topics": recovery,
+        "interpreter": {"named_topics": int(sum(bool(n) for n in names)),
+                        "names": {str(i): n for i, n in enumerate(names) if n}},
+    }
+    artifacts.write_metrics("encode_obstacles", metrics)
+    # timings vary run to run: kept out of the metrics so `dvc metrics diff` shows results only
+    artifacts.write_json({k: round(v, 1) for k, v in seconds.items()}, TIMINGS)
+    log.info("encode_obstacles done in %.0f s", seconds["total"])
+
+
+def _fixed(matrix: np.ndarray) -> pa.FixedSizeListArray:
+    m = np.ascontiguousarray(matrix, dtype=np.float32)
+    return pa.FixedSizeListArray.from_arrays(pa.array(m.reshape(-1)), m.shape[1])
+
+
+def _plots(consec, grid, fam, meta, lift, names, expr, params) -> None:
+    PLOTS.mkdir(parents=True, exist_ok=True)
+    artifacts.write_csv(consec, PLOTS / "consecutive_kl.csv")
+    artifacts.write_csv(grid, PLOTS / "property_kl_grid.csv")
+    rng = np.random.default_rng(params.seed)
+    seqs = list(rng.choice(consec["sequence"].unique(), min(params.consistency.example_paths,
+                                                            consec["sequence"].nunique()), replace=False))
+    artifacts.save_figure(figures.consecutive_figure(consec, seqs, "Figure 35: frame-to-frame KL along two paths"),
+                          PLOTS / "fig35_consecutive_kl.png")
+    artifacts.save_figure(figures.grid_figure(grid, ENVIRONMENT_PROPERTIES,
+                                              "Figure 37: mean KL between frames of two properties"),
+                          PLOTS / "fig37_property_kl.png")
+    split = meta["split"].to_numpy()
+    counts = {s: fam.frame["similar_count"].to_numpy()[split == s] for s in ("val", "test", "fault") if (split == s).any()}
+    artifacts.save_figure(figures.familiarity_figure(counts, "Similar experiences per frame"),
+                          PLOTS / "similar_counts.png")
+    rows = []
+    for task, scores in fam.detection.items():
+        for score, d in scores.items():
+            rows.append({"task": task, "score": score, "auroc": d["auroc"], "fpr_at_95_tpr": d["fpr_at_95_tpr"]})
+    artifacts.write_csv(pd.DataFrame(rows), PLOTS / "familiarity_auroc.csv")
+    artifacts.write_csv(pd.DataFrame(fam.threshold_table), PLOTS / "threshold_choice.csv")
+    top = lift.groupby("topic").head(params.interpreter.top_labels)
+    artifacts.write_csv(top, PLOTS / "fig39_topic_labels.csv")
+    artifacts.write_csv(pd.DataFrame({"topic": range(len(names)), "name": names, "train_mean": expr.mean,
+                                      "train_std": expr.std}), PLOTS / "topics.csv")
+
+
+if __name__ == "__main__":
+    main()
