@@ -88,12 +88,17 @@ simulate:
       arena_size: 90.0
       min_gap: 3.0
       kinds: [building, jersey_barrier, wall, red_smooth]
+    # The test world meets what the train world never shows (issue 8's shift): only kinds absent from
+    # train (thin, reflective, oddly coloured, moving-looking, organic), asphalt instead of grass, and a
+    # denser layout. Chosen by the trained classifier's accuracy on candidate worlds (held-out
+    # train-world paths 90.9 %; this world ~73 % on a 2,000-frame draw, no image degraded for it).
     test:
       n_paths: 200
-      n_obstacles: 60
-      arena_size: 80.0
-      min_gap: 3.0
-      kinds: [building, jersey_barrier, wall, red_smooth, pole, tree]
+      n_obstacles: 90
+      arena_size: 70.0
+      min_gap: 2.0
+      kinds: [pole, tree, cone, fence, mirror_panel, crate, vehicle]
+      ground: asphalt
 
 train:
   # DDPG pursuit policy (Table 8), both variants (full, no_uncertainty) from one stage definition.
@@ -179,6 +184,7 @@ encode:
       fit_frames: 3000
     topics:
       library: tomotopy
+      documents: cell
       gamma: 1.0
       alpha: 3.0
       eta: 0.01
@@ -192,6 +198,7 @@ encode:
       kl_threshold: 0.0
       threshold_quantiles: [0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1]
       min_coverage: 0.9
+      kth: 50
     familiarity:
       knn_k: 50
       mahalanobis_components: 0

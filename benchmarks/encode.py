@@ -51,16 +51,16 @@ def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray]) -> None:
 
 
 def bench_similarity(stored: np.ndarray, queries: np.ndarray, eps: float, threshold: float,
-                     correct: np.ndarray) -> None:
+                     correct: np.ndarray, blocks: int) -> None:
     rng = np.random.default_rng(0)
-    print(f"similarity, one query at a time ({len(queries)} queries, {stored.shape[1]} topics, one thread)")
+    print(f"similarity, one query at a time ({len(queries)} queries, layouts of {blocks} × "
+          f"{stored.shape[1] // blocks} topics, one thread)")
     for size in (1_000, 10_000, 100_000):
         reps = int(np.ceil(size / len(stored)))
         bank_topics = np.concatenate([stored] * reps)[:size]
-        if reps > 1:  # replicas get a little jitter so they are not exact copies
+        if reps > 1:  # replicas get a little jitter so they are not exact copies (renormalised by smooth)
             bank_topics = bank_topics * rng.uniform(0.9, 1.1, bank_topics.shape)
-            bank_topics /= bank_topics.sum(axis=1, keepdims=True)
-        bank = similarity.Bank.from_topics(bank_topics, eps)
+        bank = similarity.Bank.from_topics(bank_topics, eps, blocks=blocks)
         ok = np.resize(correct, size)
         similarity.familiarity(queries[:1], bank, ok, threshold)
         tic = time.perf_counter()
@@ -82,8 +82,8 @@ def main() -> None:
     idx = rng.choice(frames.num_rows, min(args.frames, frames.num_rows), replace=False)
     images = [decode_png(frames.column("png")[int(i)].as_py()) for i in idx]
     bank_path = artifacts.artifact_path(BANK)
-    bank = pq.read_table(bank_path, columns=["topics", "correct"])
-    stored = topic_matrix(bank).astype(np.float64)
+    bank = pq.read_table(bank_path, columns=["layout", "correct"])
+    stored = topic_matrix(bank, "layout").astype(np.float64)
     # the threshold the stage chose (its metrics), else the param
     try:
         chosen = json.loads(Path("metrics/encode_obstacles.json").read_text())["similarity"]["kl_threshold"]
@@ -93,10 +93,11 @@ def main() -> None:
     with threadpool_limits(1):
         bench_encode(encoder, images)
         queries = stored[rng.choice(len(stored), args.queries, replace=False)]
-        bench_similarity(stored, queries, params.similarity.eps, threshold, bank.column("correct").to_numpy())
+        bench_similarity(stored, queries, params.similarity.eps, threshold, bank.column("correct").to_numpy(),
+                         encoder.blocks)
     size = bank_path.stat().st_size
     print(f"memory bank: {bank.num_rows:,} experiences, {size / bank.num_rows:.0f} bytes each on disk "
-          f"(topics alone: {4 * stored.shape[1]} bytes as float32)")
+          f"(the layout alone: {4 * stored.shape[1]} bytes as float32)")
 
 
 if __name__ == "__main__":

@@ -408,9 +408,10 @@ class ObstacleWorldParams:
     effects: EffectParams = spec(EffectParams(), doc="image-space effects")
     train: ObstacleLayoutParams = spec(ObstacleLayoutParams(), doc="the train world")
     test: ObstacleLayoutParams = spec(
-        ObstacleLayoutParams(n_paths=200, n_obstacles=60, arena_size=80.0,
-                             kinds=("building", "jersey_barrier", "wall", "red_smooth", "pole", "tree")),
-        doc="the test world: other layouts and kinds absent from train")
+        ObstacleLayoutParams(n_paths=200, n_obstacles=90, arena_size=70.0, min_gap=2.0,
+                             kinds=("pole", "tree", "cone", "fence", "mirror_panel", "crate", "vehicle"),
+                             ground="asphalt"),
+        doc="the test world: a denser layout of kinds absent from train, on another ground")
 
     def __post_init__(self) -> None:
         if self.start_distance_min >= self.start_distance_max:
@@ -628,6 +629,8 @@ class TopicParams:
     """encode.obstacles.topics: the HDP topic model, fitted on train-world frames and frozen."""
 
     library: str = spec("tomotopy", choices=HDP_LIBRARIES, doc="HDP implementation (chosen by benchmarks.hdp_recovery)")
+    documents: str = spec("cell", choices=("cell", "frame"),
+                          doc="a document per grid cell (region topics, a topic layout per frame) or per frame")
     gamma: float = spec(1.0, gt=0, doc="global (corpus-level) DP concentration: new topics")
     alpha: float = spec(3.0, gt=0, doc="document-level DP concentration (0.1 gives near one-hot mixes)")
     eta: float = spec(0.01, gt=0, doc="topic-word Dirichlet prior")
@@ -647,6 +650,7 @@ class SimilarityParams:
     threshold_quantiles: tuple[float, ...] = spec((0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1), gt=0, lt=1,
                                                   doc="candidate thresholds: quantiles of held-out KL to the bank")
     min_coverage: float = spec(0.9, ge=0, le=1, doc="share of held-out frames that must have a similar experience")
+    kth: int = spec(50, ge=1, doc="familiarity score: KL to the k-th most similar stored experience")
 
 
 @dataclasses.dataclass(frozen=True)

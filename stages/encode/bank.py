@@ -25,23 +25,25 @@ _FRAME_KEYS = [
 ]
 
 
-def topics_schema(n_topics: int) -> artifacts.Schema:
-    """data/encode/obstacle_topics.parquet: every frame's topic distribution."""
+def topics_schema(n_topics: int, width: int) -> artifacts.Schema:
+    """data/encode/obstacle_topics.parquet: every frame's topic distribution and topic layout."""
     return artifacts.Schema("obstacle_topics", 1, pa.schema([
         *_FRAME_KEYS,
         pa.field("fault", pa.bool_(), nullable=False),
         pa.field("fault_mode", pa.string(), nullable=False),
-        pa.field("topics", pa.list_(pa.float32(), n_topics), nullable=False),
+        pa.field("topics", pa.list_(pa.float32(), n_topics), nullable=False),     # the frame's distribution
+        pa.field("layout", pa.list_(pa.float32(), width), nullable=False),        # one per grid cell
         pa.field("token_count", pa.int32(), nullable=False),
         pa.field("orb_tokens", pa.int32(), nullable=False),
     ]))
 
 
-def bank_schema(n_topics: int) -> artifacts.Schema:
+def bank_schema(n_topics: int, width: int) -> artifacts.Schema:
     """data/encode/obstacle_memory_bank.parquet: the stored experiences."""
     return artifacts.Schema("obstacle_memory_bank", 1, pa.schema([
         *_FRAME_KEYS,
         pa.field("topics", pa.list_(pa.float32(), n_topics), nullable=False),
+        pa.field("layout", pa.list_(pa.float32(), width), nullable=False),
         pa.field("blocked", pa.bool_(), nullable=False),
         pa.field("p_blocked", pa.float32(), nullable=False),
         pa.field("correct", pa.bool_(), nullable=False),
@@ -54,6 +56,7 @@ FAMILIARITY_SCHEMA = artifacts.Schema("obstacle_familiarity", 1, pa.schema([
     pa.field("frame_id", pa.int64(), nullable=False),
     pa.field("similar_count", pa.int64(), nullable=False),
     pa.field("min_kl", pa.float32(), nullable=False),
+    pa.field("kth_kl", pa.float32(), nullable=False),
     pa.field("historical_accuracy", pa.float32(), nullable=True),
     pa.field("msp", pa.float32(), nullable=False),
     pa.field("knn", pa.float32(), nullable=False),
@@ -77,7 +80,7 @@ def topic_matrix(table: pa.Table, column: str = "topics") -> np.ndarray:
     return col.values.to_numpy(zero_copy_only=False).reshape(-1, width)
 
 
-def read_bank(path: Path, encoder_version: str, n_topics: int) -> pa.Table:
+def read_bank(path: Path, encoder_version: str, n_topics: int, width: int) -> pa.Table:
     """Read a memory bank and check it was written by the encoder ``encoder_version``."""
     path = Path(path)
     if path.exists():
@@ -88,4 +91,4 @@ def read_bank(path: Path, encoder_version: str, n_topics: int) -> pa.Table:
         if stored != encoder_version:
             raise BankVersionError(f"{path}: memory bank written by encoder {stored!r}, but the encoder in use "
                                    f"is {encoder_version!r}; rebuild it (dvc repro encode_obstacles)")
-    return artifacts.read_table(path, bank_schema(n_topics))
+    return artifacts.read_table(path, bank_schema(n_topics, width))

@@ -12,24 +12,25 @@ import pandas as pd
 from stages.encode.similarity import smooth
 
 
-def pairwise_kl(p: np.ndarray, q: np.ndarray, eps: float) -> np.ndarray:
-    """Row-wise D_KL(p_i ‖ q_i) of two aligned (n, K) arrays, both smoothed by ``eps``."""
-    ps, qs = smooth(p, eps), smooth(q, eps)
+def pairwise_kl(p: np.ndarray, q: np.ndarray, eps: float, blocks: int = 1) -> np.ndarray:
+    """Row-wise D_KL(p_i ‖ q_i) of two aligned (n, K) arrays (layouts of ``blocks``), smoothed by ``eps``."""
+    ps, qs = smooth(p, eps, blocks), smooth(q, eps, blocks)
     return np.maximum((ps * (np.log(ps) - np.log(qs))).sum(axis=1), 0.0)
 
 
-def consecutive_kl(topics: np.ndarray, sequence: np.ndarray, order: np.ndarray, eps: float) -> pd.DataFrame:
+def consecutive_kl(topics: np.ndarray, sequence: np.ndarray, order: np.ndarray, eps: float,
+                   blocks: int = 1) -> pd.DataFrame:
     """KL from each item to the next one of its sequence: columns sequence, order, kl."""
     frame = pd.DataFrame({"sequence": sequence, "order": order, "row": np.arange(len(sequence))})
     frame = frame.sort_values(["sequence", "order"], kind="stable")
     nxt = frame.groupby("sequence")["row"].shift(-1)
     pairs = frame[nxt.notna()]
-    kl = pairwise_kl(topics[pairs["row"].to_numpy()], topics[nxt.dropna().astype(int).to_numpy()], eps)
+    kl = pairwise_kl(topics[pairs["row"].to_numpy()], topics[nxt.dropna().astype(int).to_numpy()], eps, blocks)
     return pd.DataFrame({"sequence": pairs["sequence"].to_numpy(), "order": pairs["order"].to_numpy(), "kl": kl})
 
 
 def group_kl_grid(topics: np.ndarray, groups: np.ndarray, names: tuple[str, ...], pairs: int, eps: float,
-                  rng: np.random.Generator, exclude: np.ndarray | None = None) -> pd.DataFrame:
+                  rng: np.random.Generator, exclude: np.ndarray | None = None, blocks: int = 1) -> pd.DataFrame:
     """Mean KL(P_i ‖ P_j), i from group a and j from group b, over ``pairs`` sampled pairs per cell.
 
     ``exclude`` (n,) ids: a pair with the same id (e.g. one path) is redrawn from other items, so
@@ -51,7 +52,7 @@ def group_kl_grid(topics: np.ndarray, groups: np.ndarray, names: tuple[str, ...]
                 keep &= np.asarray(exclude)[i] != np.asarray(exclude)[j]
             if not keep.any():
                 continue
-            kl = pairwise_kl(topics[i[keep]], topics[j[keep]], eps)
+            kl = pairwise_kl(topics[i[keep]], topics[j[keep]], eps, blocks)
             rows.append({"group_a": a, "group_b": b, "mean_kl": float(kl.mean()), "pairs": int(keep.sum())})
     return pd.DataFrame(rows, columns=["group_a", "group_b", "mean_kl", "pairs"])
 

@@ -1,9 +1,23 @@
 """The experience encoder: a front end (documents of tokens) plus the frozen HDP topic model.
 
-``ExperienceEncoder(front_end, topics)``: ``fit(items)`` learns the front end's vocabulary and
-then the topics on the same train items; ``transform(items)`` gives topic distributions. Only the
-front end knows what an item is (an image here; an observation elsewhere); the topic model and
-everything after it see token documents only.
+``ExperienceEncoder(front_end, topics, documents)``: ``fit(items)`` learns the front end's
+vocabulary and then the topics on the same train items; ``transform(items)`` gives each item's
+*topic layout*. Only the front end knows what an item is (an image here; an observation
+elsewhere); the topic model and everything after it see token documents only.
+
+Two readings of "document" (``documents``):
+
+* ``"frame"``: one item = one document of (cell, word) tokens; the layout is one topic
+  distribution per item (``blocks = 1``).
+* ``"cell"``: each grid cell of an item is a document of cell-free words, all cells sharing one
+  HDP, so topics are regions (sky, ground, a facade, darkness); the layout is one topic
+  distribution per cell (``blocks = n_cells``), flattened. A frame-level HDP puts a whole frame
+  under one "property" topic whatever it shows, so a camera pointing at the ground or the sky looks
+  like any frame of that property; per-cell topics keep where each region is.
+
+``frame_topics(layout)`` is the item's overall topic distribution (the mean over its blocks): what
+the predictors, SHAP and the interpreter read. Similarity compares whole layouts (Eq. 21 summed
+over blocks, :mod:`stages.encode.similarity`).
 
 Saved as one ``.npz`` (``allow_pickle=False``): the front end's params and arrays, the topic
 model's own serialised bytes, and a version fingerprint (a hash of all of it) that the memory bank
@@ -12,7 +26,6 @@ records, so a bank is never queried with topics from another encoder.
 from __future__ import annotations
 
 import hashlib
-import io
 import json
 from pathlib import Path
 from typing import Any, Sequence
@@ -22,9 +35,11 @@ from sklearn.exceptions import NotFittedError
 
 from stages import artifacts
 from stages.encode.image_words import ImageWords
+from stages.encode.npz import npz_bytes
 from stages.encode.topics import TopicModel
 
 FORMAT = "caml.experience_encoder/1"
+DOCUMENTS = ("cell", "frame")
 
 
 class EncoderFileError(ValueError):
@@ -34,9 +49,23 @@ class EncoderFileError(ValueError):
 class ExperienceEncoder:
     """Front end + HDP topics: items → token documents → topic distributions."""
 
-    def __init__(self, front_end: ImageWords, topics: TopicModel) -> None:
+    def __init__(self, front_end: ImageWords, topics: TopicModel, documents: str = "cell") -> None:
+        if documents not in DOCUMENTS:
+            raise ValueError(f"documents must be one of {DOCUMENTS}, got {documents!r}")
         self.front_end = front_end
         self.topics = topics
+        self.documents_mode = documents
+
+    @property
+    def blocks(self) -> int:
+        """Topic distributions per item: the grid cells in ``"cell"`` mode, else 1."""
+        return self.front_end.n_cells if self.documents_mode == "cell" else 1
+
+    def topic_documents(self, docs: Sequence[np.ndarray]) -> tuple[list[np.ndarray], int]:
+        """The documents the topic model sees, and their vocabulary size."""
+        if self.documents_mode == "frame":
+            return list(docs), self.front_end.n_vocab_
+        return [c for d in docs for c in self.front_end.cell_documents(d)], self.front_end.cell_vocab
 
     def fit(self, items: Sequence[Any], max_topic_docs: int | None = None, seed: int = 0) -> "ExperienceEncoder":
         """Fit the vocabulary and the topics on ``items`` (train-world only)."""
@@ -50,17 +79,27 @@ class ExperienceEncoder:
         if max_topic_docs and len(docs) > max_topic_docs:
             keep = np.sort(np.random.default_rng(seed).choice(len(docs), max_topic_docs, replace=False))
             docs = [docs[i] for i in keep]
-        self.topics.fit(docs, self.front_end.n_vocab_)
+        self.topics.fit(*self.topic_documents(docs))
         self.version_ = self._fingerprint()
         return self
 
     def documents(self, items: Sequence[Any]) -> list[np.ndarray]:
         return self.front_end.transform(items)
 
-    def transform(self, items: Sequence[Any]) -> np.ndarray:
-        """Topic distributions (n, n_topics) of ``items``."""
+    def layout(self, docs: Sequence[np.ndarray]) -> np.ndarray:
+        """Topic layouts (n, blocks · n_topics) of tokenised items; each block sums to 1."""
         self._check()
-        return self.topics.transform(self.front_end.transform(items))
+        topic_docs, _ = self.topic_documents(docs)
+        return self.topics.transform(topic_docs).reshape(len(docs), self.blocks * self.n_topics)
+
+    def transform(self, items: Sequence[Any]) -> np.ndarray:
+        """Topic layouts (n, blocks · n_topics) of ``items``."""
+        return self.layout(self.front_end.transform(items))
+
+    def frame_topics(self, layout: np.ndarray) -> np.ndarray:
+        """Each item's overall topic distribution (n, n_topics): the mean of its blocks."""
+        layout = np.atleast_2d(layout)
+        return layout.reshape(len(layout), self.blocks, self.n_topics).mean(axis=1)
 
     @property
     def n_topics(self) -> int:
@@ -74,7 +113,7 @@ class ExperienceEncoder:
     # -- persistence -------------------------------------------------------------------------------
     def _payload(self) -> dict[str, np.ndarray]:
         meta = {"format": FORMAT, "front_end": type(self.front_end).__name__,
-                "front_end_params": self.front_end.get_params()}
+                "front_end_params": self.front_end.get_params(), "documents": self.documents_mode}
         out = {f"front_end.{k}": v for k, v in self.front_end.fitted_arrays().items()}
         out["topics"] = np.frombuffer(self.topics.to_bytes(), dtype=np.uint8)
         out["meta"] = np.frombuffer(json.dumps(meta, sort_keys=True).encode(), dtype=np.uint8)
@@ -92,10 +131,8 @@ class ExperienceEncoder:
         self._check()
         payload = self._payload()
         payload["version"] = np.frombuffer(self.version_.encode(), dtype=np.uint8)
-        buf = io.BytesIO()
-        np.savez(buf, **payload)
         with artifacts.atomic_path(Path(path), suffix=".npz") as tmp:
-            tmp.write_bytes(buf.getvalue())
+            tmp.write_bytes(npz_bytes(payload))
         return Path(path)
 
     @classmethod
@@ -116,7 +153,7 @@ class ExperienceEncoder:
         front = ImageWords.from_arrays(meta["front_end_params"],
                                        {k.split(".", 1)[1]: v for k, v in arrays.items()
                                         if k.startswith("front_end.")})
-        enc = cls(front, TopicModel.from_bytes(arrays["topics"].tobytes()))
+        enc = cls(front, TopicModel.from_bytes(arrays["topics"].tobytes()), meta.get("documents", "frame"))
         enc.version_ = arrays["version"].tobytes().decode()
         if enc._fingerprint() != enc.version_:
             raise EncoderFileError(f"{path}: contents do not match the stored version {enc.version_}")

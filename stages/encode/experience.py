@@ -29,9 +29,24 @@ from stages.params import ENVIRONMENT_PROPERTIES, EncodeObstacleParams
 log = logging.getLogger(__name__)
 
 # Scores compared in the familiarity table; every one is oriented higher = more familiar.
-SCORES = ("similar_count", "neg_min_kl", "msp", "knn", "mahalanobis")
+SCORES = ("similar_count", "neg_min_kl", "neg_kth_kl", "msp", "knn", "mahalanobis")
 # Properties whose look is mostly colour or brightness: where colour words should help.
 COLOUR_PROPERTIES = ("dusk", "night", "lava_ground", "red_objects")
+
+
+def decode_frames(pngs: list[bytes], frame_ids) -> np.ndarray:
+    """(n, H, W, 3) uint8 images; an undecodable frame raises ValueError naming its frame id."""
+    from stages.simulate.camera import decode_png
+
+    images = []
+    for fid, data in zip(frame_ids, pngs):
+        try:
+            images.append(decode_png(data))
+        except Exception as exc:
+            raise ValueError(f"frame {fid}: cannot decode its PNG ({exc})") from None
+    if len({im.shape for im in images}) > 1:
+        raise ValueError(f"frames have different sizes: {sorted({im.shape for im in images})}")
+    return np.stack(images) if images else np.zeros((0, 0, 0, 3), np.uint8)
 
 
 def make_encoder(params: EncodeObstacleParams) -> ExperienceEncoder:
@@ -44,15 +59,16 @@ def make_encoder(params: EncodeObstacleParams) -> ExperienceEncoder:
     topics = TopicModel(library=t.library, gamma=t.gamma, alpha=t.alpha, eta=t.eta, initial_k=t.initial_k,
                         iterations=t.iterations, infer_iterations=t.infer_iterations,
                         min_topic_share=t.min_topic_share, seed=params.seed)
-    return ExperienceEncoder(front, topics)
+    return ExperienceEncoder(front, topics, documents=t.documents)
 
 
 @dataclass
 class Encoded:
-    """The fitted encoder and every frame's document and topics."""
+    """The fitted encoder and every frame's document, topic layout and topics."""
 
     encoder: ExperienceEncoder
-    topics: np.ndarray                 # (n, K)
+    layout: np.ndarray                 # (n, blocks · K): one distribution per grid cell (or per frame)
+    topics: np.ndarray                 # (n, K): the frame's distribution, the mean of its layout
     token_count: np.ndarray            # (n,)
     orb_tokens: np.ndarray             # (n,)
     seconds: dict = field(default_factory=dict)
@@ -79,14 +95,16 @@ def encode_frames(images: np.ndarray, split: np.ndarray, params: EncodeObstacleP
     enc.fit_topics([docs[i] for i in topic_idx])
     seconds["hdp_fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    topics = enc.topics.transform(docs)
+    layout = enc.layout(docs)
     seconds["hdp_infer"] = time.perf_counter() - t0
     val_idx = np.flatnonzero(split == "val")
-    ll = enc.topics.log_likelihood([docs[i] for i in val_idx]) if len(val_idx) else float("nan")
+    ll = (enc.topics.log_likelihood(enc.topic_documents([docs[i] for i in val_idx])[0])
+          if len(val_idx) else float("nan"))
     orb = np.array([int((enc.front_end.token_family(d) == 0).sum()) for d in docs], dtype=np.int64)
     log.info("encoded %d frames into %d topics (%s)", len(images), enc.n_topics,
              ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()))
-    return Encoded(enc, topics, np.array([len(d) for d in docs], np.int64), orb, seconds, ll)
+    return Encoded(enc, layout, enc.frame_topics(layout), np.array([len(d) for d in docs], np.int64), orb,
+                   seconds, ll)
 
 
 @dataclass
@@ -103,9 +121,10 @@ class FamiliarityResult:
 
 
 def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndarray,
-                       params: EncodeObstacleParams) -> FamiliarityResult:
+                       params: EncodeObstacleParams, blocks: int = 1) -> FamiliarityResult:
     """Similarity to the bank (the ``fit`` frames) and the baselines, on every frame.
 
+    ``topics``: the frames' topic layouts (n, blocks · K), compared block by block (Eq. 21 summed).
     ``meta`` columns: frame_id, world, path, step, split, correct, p_blocked, blocked, fault.
     ``features``: the classifier's penultimate activations (n, 4096).
     """
@@ -113,7 +132,7 @@ def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndar
     split = meta["split"].to_numpy()
     fit = split == "fit"
     groups = _path_groups(meta)
-    bank = similarity.Bank.from_topics(topics[fit], sp.eps, groups[fit])
+    bank = similarity.Bank.from_topics(topics[fit], sp.eps, groups[fit], blocks)
     correct = meta["correct"].to_numpy().astype(float)
     seconds = {}
     val = split == "val"
@@ -128,7 +147,7 @@ def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndar
                                                       sp.threshold_quantiles, sp.min_coverage)
     seconds["threshold"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    fam = similarity.familiarity(topics, bank, correct[fit], threshold, groups)
+    fam = similarity.familiarity(topics, bank, correct[fit], threshold, groups, kth=sp.kth)
     seconds["similarity"] = time.perf_counter() - t0
 
     # the practitioner's baselines on the penultimate features, fitted on (a sample of) the same fit frames
@@ -146,18 +165,21 @@ def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndar
     maha.fit(feats[sample], meta["blocked"].to_numpy()[sample])
     maha_score = maha.score_samples(feats)
     seconds["mahalanobis"] = time.perf_counter() - t0
+    log.info("familiarity: threshold %.4g; %s", threshold, ", ".join(f"{k} {v:.0f} s" for k, v in seconds.items()))
 
     frame = pd.DataFrame({
         "frame_id": meta["frame_id"].to_numpy(),
         "similar_count": fam.similar_count,
         "min_kl": fam.min_kl,
+        "kth_kl": fam.kth_kl,
         "historical_accuracy": fam.historical_accuracy,
         "msp": msp(meta["p_blocked"].to_numpy()),
         "knn": knn_score,
         "mahalanobis": maha_score,
     })
     scores = {"similar_count": frame["similar_count"].to_numpy().astype(float),
-              "neg_min_kl": -frame["min_kl"].to_numpy(), "msp": frame["msp"].to_numpy(),
+              "neg_min_kl": -frame["min_kl"].to_numpy(), "neg_kth_kl": -frame["kth_kl"].to_numpy(),
+              "msp": frame["msp"].to_numpy(),
               "knn": frame["knn"].to_numpy(), "mahalanobis": frame["mahalanobis"].to_numpy()}
     tasks = {"fault_vs_test": (split == "test", split == "fault"),
              "test_vs_val": (val, split == "test")}
@@ -202,12 +224,12 @@ def historical_auroc(hist: np.ndarray, correct: np.ndarray, split: np.ndarray) -
     return out
 
 
-def property_recovery(topics: np.ndarray, prop: np.ndarray, split: np.ndarray, seed: int) -> dict:
+def property_recovery(topics: np.ndarray, prop: np.ndarray, split: np.ndarray, seed: int, blocks: int = 1) -> dict:
     """How well topics tell the environment property: a logistic regression fit on ``fit``, scored on ``val``."""
     fit, val = split == "fit", split == "val"
     if not fit.any() or not val.any() or len(set(prop[fit])) < 2:
         return {}
-    x = np.log(similarity.smooth(topics, 1e-3))
+    x = np.log(similarity.smooth(topics, 1e-3, blocks))
     clf = LogisticRegression(max_iter=2000, random_state=seed).fit(x[fit], prop[fit])
     pred = clf.predict(x[val])
     out = {"accuracy": round(float((pred == prop[val]).mean()), 4),
@@ -222,16 +244,17 @@ def property_recovery(topics: np.ndarray, prop: np.ndarray, split: np.ndarray, s
     return out
 
 
-def stability(topics: np.ndarray, meta: pd.DataFrame, params: EncodeObstacleParams):
+def stability(topics: np.ndarray, meta: pd.DataFrame, params: EncodeObstacleParams, blocks: int = 1):
     """Frame-to-frame KL along healthy train-world paths, and the property × property KL grid."""
     eps = params.similarity.eps
     healthy = (~meta["fault"].to_numpy()) & (meta["world"].to_numpy() == "train")
     groups = _path_groups(meta)
     idx = np.flatnonzero(healthy)
-    consec = consistency.consecutive_kl(topics[idx], groups[idx], meta["step"].to_numpy()[idx], eps)
+    consec = consistency.consecutive_kl(topics[idx], groups[idx], meta["step"].to_numpy()[idx], eps, blocks)
     rng = np.random.default_rng(params.seed)
     grid = consistency.group_kl_grid(topics[idx], meta["property"].to_numpy()[idx], ENVIRONMENT_PROPERTIES,
-                                     params.consistency.pairs_per_cell, eps, rng, exclude=groups[idx])
+                                     params.consistency.pairs_per_cell, eps, rng, exclude=groups[idx],
+                                     blocks=blocks)
     return consec, grid, consistency.consistency_summary(grid, consec)
 
 

@@ -156,6 +156,25 @@ class ImageWords:
         """Token ids of each frame."""
         return [self.tokens(im) for im in images]
 
+    @property
+    def cell_vocab(self) -> int:
+        """Size of the cell-free vocabulary of :meth:`cell_documents` (ORB words, then colours)."""
+        return self.n_words + self.colour_words
+
+    def cell_documents(self, token_ids: np.ndarray) -> list[np.ndarray]:
+        """The frame's tokens split by grid cell, each re-indexed to the cell-free vocabulary.
+
+        Cell c's document holds word ids in ``[0, n_words)`` and colour ids in
+        ``[n_words, n_words + colour_words)``: the same word in any cell is the same symbol, so one
+        topic model learns region-level topics (sky, ground, a facade) shared by all cells.
+        """
+        tok = np.asarray(token_ids, dtype=np.int64)
+        split = self.n_cells * self.n_words
+        orb = tok < split
+        cell = np.where(orb, tok // self.n_words, (tok - split) // max(1, self.colour_words))
+        word = np.where(orb, tok % self.n_words, self.n_words + (tok - split) % max(1, self.colour_words))
+        return [word[cell == c] for c in range(self.n_cells)]
+
     def token_family(self, token_ids: np.ndarray) -> np.ndarray:
         """0 for ORB tokens, 1 for colour tokens."""
         return (np.asarray(token_ids) >= self.n_cells * self.n_words).astype(np.int8)

@@ -24,7 +24,6 @@ from stages.encode import bank as bank_mod
 from stages.encode import experience, figures
 from stages.params import ENVIRONMENT_PROPERTIES, EncodeObstacleParams, load_params, to_dict
 from stages.record.obstacles import activation_schema
-from stages.simulate.camera import decode_png
 from stages.simulate.frames import FRAMES_SCHEMA
 
 log = logging.getLogger(__name__)
@@ -74,46 +73,48 @@ def main() -> None:
                                       f"{artifacts.artifact_path(FRAMES)} (rerun record_obstacles)")
     pngs = frames.column("png").to_pylist()
     png_bytes = float(np.mean([len(b) for b in pngs]))
-    images = np.stack([decode_png(b) for b in pngs])
+    images = experience.decode_frames(pngs, frames.column("frame_id").to_pylist())
     labels = frames.column("labels").to_pylist()
     meta = rec[["frame_id", "world", "path", "step", "property", "fault", "fault_mode", "blocked", "split",
                 "p_blocked", "predicted_blocked", "correct"]].copy()
     split = meta["split"].to_numpy()
 
     enc = experience.encode_frames(images, split, params)
-    encoder, topics = enc.encoder, enc.topics
+    encoder, topics, layout = enc.encoder, enc.topics, enc.layout
     encoder.save(ENCODER)
-    k = encoder.n_topics
+    k, width, blocks = encoder.n_topics, layout.shape[1], encoder.blocks
     cols = {c: meta[c].to_numpy() for c in ("frame_id", "world", "path", "step", "property", "split", "fault",
                                              "fault_mode")}
-    artifacts.write({**cols, "topics": _fixed(topics), "token_count": enc.token_count, "orb_tokens": enc.orb_tokens},
-                    TOPICS, bank_mod.topics_schema(k), to_dict(params))
+    artifacts.write({**cols, "topics": _fixed(topics), "layout": _fixed(layout), "token_count": enc.token_count,
+                     "orb_tokens": enc.orb_tokens}, TOPICS, bank_mod.topics_schema(k, width), to_dict(params))
 
     fit = split == "fit"
     bank_cols = {c: meta[c].to_numpy()[fit] for c in ("frame_id", "world", "path", "step", "property", "split",
                                                        "blocked", "p_blocked", "correct")}
-    bank_cols.update(topics=_fixed(topics[fit]), strategy=pa.nulls(int(fit.sum()), pa.int32()),
+    bank_cols.update(topics=_fixed(topics[fit]), layout=_fixed(layout[fit]), strategy=pa.nulls(int(fit.sum()), pa.int32()),
                      labels=[labels[i] for i in np.flatnonzero(fit)])
-    bank_path = artifacts.write(bank_cols, BANK, bank_mod.bank_schema(k),
+    bank_path = artifacts.write(bank_cols, BANK, bank_mod.bank_schema(k, width),
                                 bank_mod.bank_metadata(encoder.version_, to_dict(params)))
 
-    fam = experience.assess_familiarity(topics, meta, acts, params)
+    fam = experience.assess_familiarity(layout, meta, acts, params, blocks)
     f = fam.frame
     artifacts.write({**{c: f[c].to_numpy() for c in f.columns if c != "historical_accuracy"},
                      "historical_accuracy": pa.array(f["historical_accuracy"].to_numpy(), pa.float32(),
                                                      from_pandas=True)},
                     FAMILIARITY, bank_mod.FAMILIARITY_SCHEMA, to_dict(params))
 
-    consec, grid, summary = experience.stability(topics, meta, params)
+    consec, grid, summary = experience.stability(layout, meta, params, blocks)
     expr, lift, names = experience.interpret(topics, meta, labels, params)
-    artifacts.write(lift, TOPIC_LABELS, LIFT_SCHEMA, to_dict(params))
-    recovery = experience.property_recovery(topics, meta["property"].to_numpy(), split, params.seed)
+    artifacts.write({c: lift[c].to_numpy() for c in lift.columns}, TOPIC_LABELS, LIFT_SCHEMA, to_dict(params))
+    recovery = experience.property_recovery(layout, meta["property"].to_numpy(), split, params.seed, blocks)
 
     _plots(consec, grid, fam, meta, lift, names, expr, params)
     seconds = {**enc.seconds, **fam.seconds, "total": time.perf_counter() - start}
     bank_bytes = bank_path.stat().st_size / max(1, int(fit.sum()))
     metrics = {
         "topics": k,
+        "documents": params.topics.documents,
+        "layout_blocks": blocks,
         "vocabulary": encoder.front_end.n_vocab_,
         "tokens_per_frame": {s: round(float(enc.token_count[split == s].mean()), 1) for s in np.unique(split)},
         "frames_without_keypoints": int((enc.orb_tokens == 0).sum()),
@@ -121,7 +122,7 @@ def main() -> None:
         "held_out_perplexity": round(float(np.exp(-enc.held_out_log_likelihood)), 1),
         "bank_experiences": int(fit.sum()),
         "bytes_per_experience": round(bank_bytes, 1),
-        "topic_bytes_per_experience": 4 * k,
+        "topic_bytes_per_experience": 4 * (k + width),
         "compression_png_over_stored": round(png_bytes / bank_bytes, 1),
         "similarity": {"kl_threshold": r4(fam.threshold), "eps": params.similarity.eps,
                        "threshold_chosen_on": "val" if params.similarity.kl_threshold == 0 else "params",

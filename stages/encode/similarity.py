@@ -3,7 +3,9 @@
 Domain-agnostic: topic distributions in, counts and historical outcomes out.
 
 Symbols: P (n_q, K) the query distributions, Q (n_b, K) the stored ones, both smoothed by ε and
-renormalised (:func:`smooth`) so no log 0 appears. D_KL(P ‖ Q) = Σ_k P_k log P_k − Σ_k P_k log Q_k:
+renormalised (:func:`smooth`) so no log 0 appears. A *layout* is B distributions side by side
+(one per grid cell, K = B · topics): the layout's KL is the sum of its blocks' KLs (the KL of the
+product distributions), computed by the very same formula on the flattened rows. D_KL(P ‖ Q) = Σ_k P_k log P_k − Σ_k P_k log Q_k:
 the first term is one number per query and the second a matrix product with the stored log Q, so
 a query against the whole bank is one matrix–vector product (no loop over experiences).
 """
@@ -17,16 +19,18 @@ import numpy as np
 QUERY_BLOCK = 512
 
 
-def smooth(p: np.ndarray, eps: float) -> np.ndarray:
-    """Add ``eps`` to every topic weight and renormalise each row (float64)."""
+def smooth(p: np.ndarray, eps: float, blocks: int = 1) -> np.ndarray:
+    """Add ``eps`` to every topic weight and renormalise each row's ``blocks`` blocks (float64)."""
     p = np.asarray(p, dtype=np.float64)
     if p.ndim != 2:
         raise ValueError(f"topic distributions must be a 2-D array (rows, topics), got shape {p.shape}")
+    if p.shape[1] % blocks:
+        raise ValueError(f"topic layout of width {p.shape[1]} is not {blocks} equal blocks")
     if not np.isfinite(p).all() or (p < 0).any():
         bad = int(np.flatnonzero(~np.isfinite(p).all(1) | (p < 0).any(1))[0])
         raise ValueError(f"topic distribution row {bad} has negative or non-finite weights")
-    q = p + eps
-    return q / q.sum(axis=1, keepdims=True)
+    q = (p + eps).reshape(len(p), blocks, -1)
+    return (q / q.sum(axis=2, keepdims=True)).reshape(p.shape)
 
 
 @dataclass(frozen=True)
@@ -36,14 +40,16 @@ class Bank:
     log_q: np.ndarray            # (n_b, K) float64
     groups: np.ndarray           # (n_b,) int64 group id (e.g. a path); -1: none
     eps: float
+    blocks: int = 1              # distributions per row (a layout's grid cells)
 
     @classmethod
-    def from_topics(cls, topics: np.ndarray, eps: float, groups: np.ndarray | None = None) -> "Bank":
-        q = smooth(topics, eps)
+    def from_topics(cls, topics: np.ndarray, eps: float, groups: np.ndarray | None = None,
+                    blocks: int = 1) -> "Bank":
+        q = smooth(topics, eps, blocks)
         g = np.full(len(q), -1, np.int64) if groups is None else np.asarray(groups, np.int64)
         if len(g) != len(q):
             raise ValueError(f"bank groups: {len(g)} ids for {len(q)} stored experiences")
-        return cls(np.log(q), g, eps)
+        return cls(np.log(q), g, eps, blocks)
 
     @property
     def n_topics(self) -> int:
@@ -62,8 +68,8 @@ def kl_to_bank(p: np.ndarray, bank: Bank, query_groups: np.ndarray | None = None
     p = np.atleast_2d(np.asarray(p, dtype=np.float64))
     if p.shape[1] != bank.n_topics:
         raise ValueError(f"topic vector of length {p.shape[1]} does not match the memory bank's "
-                         f"{bank.n_topics} topics (encoded by another encoder?)")
-    ps = smooth(p, bank.eps)
+                         f"{bank.n_topics} (encoded by another encoder?)")
+    ps = smooth(p, bank.eps, bank.blocks)
     neg_entropy = (ps * np.log(ps)).sum(axis=1, keepdims=True)
     kl = neg_entropy - ps @ bank.log_q.T
     np.maximum(kl, 0.0, out=kl)  # rounding can leave -1e-16 where P == Q
@@ -80,13 +86,14 @@ class Familiarity:
 
     similar_count: np.ndarray        # (n_q,) int64
     min_kl: np.ndarray               # (n_q,) float64 (inf when every row was excluded)
+    kth_kl: np.ndarray               # (n_q,) float64: KL to the k-th most similar stored experience
     historical_accuracy: np.ndarray  # (n_q,) float64, NaN when nothing is similar
     strategy_counts: np.ndarray | None  # (n_q, n_strategies) int64, None without strategies
 
 
 def familiarity(p: np.ndarray, bank: Bank, correct: np.ndarray, threshold: float,
                 query_groups: np.ndarray | None = None, strategies: np.ndarray | None = None,
-                n_strategies: int = 0, block: int = QUERY_BLOCK) -> Familiarity:
+                n_strategies: int = 0, kth: int = 1, block: int = QUERY_BLOCK) -> Familiarity:
     """Similar experiences (KL < ``threshold``) of each query, in blocks of queries.
 
     ``correct`` (n_b,) is the stored performance; ``strategies`` (n_b,) the stored strategy ids
@@ -99,6 +106,8 @@ def familiarity(p: np.ndarray, bank: Bank, correct: np.ndarray, threshold: float
     n = len(p)
     count = np.zeros(n, np.int64)
     min_kl = np.zeros(n)
+    kth_kl = np.zeros(n)
+    kth_index = min(max(kth, 1), max(len(bank), 1)) - 1
     hist = np.full(n, np.nan)
     strat = np.zeros((n, n_strategies), np.int64) if strategies is not None else None
     for lo in range(0, n, block):
@@ -108,13 +117,14 @@ def familiarity(p: np.ndarray, bank: Bank, correct: np.ndarray, threshold: float
         c = similar.sum(axis=1)
         count[lo:hi] = c
         min_kl[lo:hi] = kl.min(axis=1) if len(bank) else np.inf
+        kth_kl[lo:hi] = np.partition(kl, kth_index, axis=1)[:, kth_index] if len(bank) else np.inf
         with np.errstate(invalid="ignore", divide="ignore"):
             hist[lo:hi] = np.where(c > 0, similar @ correct / np.maximum(c, 1), np.nan)
         if strat is not None:
             s = np.asarray(strategies, np.int64)
             for k in range(n_strategies):
                 strat[lo:hi, k] = (similar & (s == k)[None, :]).sum(axis=1)
-    return Familiarity(count, min_kl, hist, strat)
+    return Familiarity(count, min_kl, kth_kl, hist, strat)
 
 
 def choose_threshold(p: np.ndarray, bank: Bank, correct_bank: np.ndarray, correct_query: np.ndarray,
@@ -139,7 +149,7 @@ def choose_threshold(p: np.ndarray, bank: Bank, correct_bank: np.ndarray, correc
     rows = []
     for q in quantiles:
         t = float(np.quantile(pool, q))
-        fam = familiarity(p, bank, correct_bank, t, query_groups)
+        fam = familiarity(p, bank, correct_bank, t, query_groups, kth=1)
         covered = fam.similar_count > 0
         pred = np.where(covered, fam.historical_accuracy, base)
         rows.append({"quantile": q, "threshold": t, "coverage": float(covered.mean()),

@@ -79,6 +79,8 @@ import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted
 
+from stages.encode.npz import npz_bytes
+
 log = logging.getLogger(__name__)
 
 LIBRARIES = ("tomotopy", "gensim")
@@ -409,9 +411,7 @@ class TopicModel(TransformerMixin, BaseEstimator):
                   "prior": self._prior, "order": self._order, "seen": self._seen}
         if self.library == "tomotopy":
             arrays["tomotopy_lda"] = np.frombuffer(self._lda_bytes, np.uint8)
-        buf = io.BytesIO()
-        np.savez(buf, **arrays)
-        return buf.getvalue()
+        return npz_bytes(arrays)
 
     @classmethod
     def from_bytes(cls, b: bytes) -> "TopicModel":

@@ -176,11 +176,14 @@ def check_encode_artifacts(root: Path) -> dict:
     metrics = json.loads((root / "metrics/encode_obstacles.json").read_text())
     k = metrics["topics"]
     assert k >= 1
-    topics = read_table(root / "data/encode/obstacle_topics.parquet", topics_schema(k))
+    width = k * metrics["layout_blocks"]
+    topics = read_table(root / "data/encode/obstacle_topics.parquet", topics_schema(k, width))
     matrix = topic_matrix(topics)
+    layout = topic_matrix(topics, "layout").reshape(topics.num_rows, metrics["layout_blocks"], k)
+    assert np.allclose(layout.sum(axis=2), 1.0, atol=1e-4)
     assert np.isfinite(matrix).all() and np.allclose(matrix.sum(axis=1), 1.0, atol=1e-4)
     split = np.asarray(topics.column("split").to_pylist())
-    bank = read_table(root / "data/encode/obstacle_memory_bank.parquet", bank_schema(k))
+    bank = read_table(root / "data/encode/obstacle_memory_bank.parquet", bank_schema(k, width))
     assert bank.num_rows == int((split == "fit").sum())
     fam = read_table(root / "data/encode/obstacle_familiarity.parquet", FAMILIARITY_SCHEMA).to_pandas()
     assert fam["frame_id"].tolist() == topics.column("frame_id").to_pylist()

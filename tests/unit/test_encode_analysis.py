@@ -59,15 +59,16 @@ def _bank(tmp_path, version="v1", k=3):
     cols = {"frame_id": np.arange(n), "world": ["train"] * n, "path": [0, 0, 1, 1], "step": [0, 1, 0, 1],
             "property": ["day"] * n, "split": ["fit"] * n,
             "topics": pa.FixedSizeListArray.from_arrays(pa.array(np.full(n * k, 1 / k, np.float32)), k),
+            "layout": pa.FixedSizeListArray.from_arrays(pa.array(np.full(2 * n * k, 1 / k, np.float32)), 2 * k),
             "blocked": [True, False] * 2, "p_blocked": np.full(n, 0.5, np.float32), "correct": [True] * n,
             "strategy": pa.nulls(n, pa.int32()), "labels": [["clear"]] * n}
-    return artifacts.write_table(cols, tmp_path / "bank.parquet", bank_mod.bank_schema(k),
+    return artifacts.write_table(cols, tmp_path / "bank.parquet", bank_mod.bank_schema(k, 2 * k),
                                  bank_mod.bank_metadata(version, {}))
 
 
 def test_bank_reads_back_with_its_encoder_and_duckdb_can_query_it(tmp_path):
     path = _bank(tmp_path)
-    table = bank_mod.read_bank(path, "v1", 3)
+    table = bank_mod.read_bank(path, "v1", 3, 6)
     assert table.num_rows == 4 and table.column("strategy").null_count == 4
     assert bank_mod.topic_matrix(table).shape == (4, 3)
     duckdb = pytest.importorskip("duckdb")
@@ -78,7 +79,17 @@ def test_bank_reads_back_with_its_encoder_and_duckdb_can_query_it(tmp_path):
 def test_bank_of_another_encoder_or_topic_count_is_refused(tmp_path):
     path = _bank(tmp_path, version="other")
     with pytest.raises(bank_mod.BankVersionError, match="written by encoder 'other'"):
-        bank_mod.read_bank(path, "v1", 3)
+        bank_mod.read_bank(path, "v1", 3, 6)
     path = _bank(tmp_path, version="v1", k=3)
     with pytest.raises(artifacts.ArtifactError, match="columns do not match"):
-        bank_mod.read_bank(path, "v1", 5)
+        bank_mod.read_bank(path, "v1", 5, 10)
+
+
+def test_an_undecodable_frame_is_named():
+    from stages.encode.experience import decode_frames
+    from stages.simulate.camera import encode_png
+
+    good = encode_png(np.zeros((8, 8, 3), np.uint8))
+    assert decode_frames([good, good], [3, 4]).shape == (2, 8, 8, 3)
+    with pytest.raises(ValueError, match="frame 17: cannot decode"):
+        decode_frames([good, b"not a png"], [16, 17])

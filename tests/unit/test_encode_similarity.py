@@ -43,7 +43,7 @@ def test_same_group_rows_are_excluded():
 
 def test_wrong_topic_length_names_the_mismatch():
     bank = similarity.Bank.from_topics(np.full((3, 4), 0.25), 1e-3)
-    with pytest.raises(ValueError, match="length 5 does not match the memory bank's 4 topics"):
+    with pytest.raises(ValueError, match="length 5 does not match the memory bank's 4"):
         similarity.kl_to_bank(np.full((1, 5), 0.2), bank)
 
 
@@ -67,6 +67,27 @@ def test_familiarity_counts_and_historical_accuracy_on_a_constructed_bank():
     assert np.isnan(fam.historical_accuracy[2])
     assert fam.strategy_counts.tolist() == [[2, 2, 0], [0, 0, 2], [0, 0, 0]]
     assert fam.min_kl[0] == pytest.approx(0.0, abs=1e-12) and fam.min_kl[2] > 0.05
+
+
+def test_a_layout_kl_is_the_sum_of_its_blocks_kls():
+    rng = np.random.default_rng(5)
+    p, q = _dists(rng, 4, 6), _dists(rng, 3, 6)
+    p2, q2 = _dists(rng, 4, 6), _dists(rng, 3, 6)
+    eps = 1e-3
+    layout = similarity.kl_to_bank(np.hstack([p, p2]), similarity.Bank.from_topics(np.hstack([q, q2]), eps, blocks=2))
+    parts = similarity.kl_to_bank(p, similarity.Bank.from_topics(q, eps)) + \
+        similarity.kl_to_bank(p2, similarity.Bank.from_topics(q2, eps))
+    assert np.allclose(layout, parts, rtol=1e-12)
+    with pytest.raises(ValueError, match="not 4 equal blocks"):
+        similarity.smooth(np.ones((1, 6)), eps, blocks=4)
+
+
+def test_kth_kl_is_the_kth_smallest():
+    rng = np.random.default_rng(6)
+    bank = similarity.Bank.from_topics(_dists(rng, 30, 4), 1e-3)
+    q = _dists(rng, 5, 4)
+    fam = similarity.familiarity(q, bank, np.ones(30, bool), threshold=0.1, kth=7)
+    assert np.allclose(fam.kth_kl, np.sort(similarity.kl_to_bank(q, bank), axis=1)[:, 6])
 
 
 def test_threshold_choice_prefers_the_threshold_that_predicts_correctness():
