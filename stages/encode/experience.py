@@ -181,8 +181,16 @@ def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndar
               "neg_min_kl": -frame["min_kl"].to_numpy(), "neg_kth_kl": -frame["kth_kl"].to_numpy(),
               "msp": frame["msp"].to_numpy(),
               "knn": frame["knn"].to_numpy(), "mahalanobis": frame["mahalanobis"].to_numpy()}
-    tasks = {"fault_vs_test": (split == "test", split == "fault"),
+    world = meta["world"].to_numpy()
+    fault = split == "fault"
+    # (a) the test world's sensor faults vs its healthy frames; its train-world analogue (faults vs
+    # held-out paths) is where choices are made; (b) the test world vs held-out train-world paths
+    tasks = {"fault_vs_test": (split == "test", fault & (world == "test")),
+             "fault_vs_val": (val, fault & (world == "train")),
              "test_vs_val": (val, split == "test")}
+    modes = meta["fault_mode"].to_numpy()
+    for mode in sorted(set(modes[fault])):
+        tasks[f"fault_{mode}_vs_test"] = (split == "test", fault & (world == "test") & (modes == mode))
     detection = {}
     for task, (inside, outside) in tasks.items():
         if inside.any() and outside.any():

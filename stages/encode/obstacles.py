@@ -128,7 +128,8 @@ def main() -> None:
                        "threshold_chosen_on": "val" if params.similarity.kl_threshold == 0 else "params",
                        "median_similar": {s: float(np.median(f["similar_count"][split == s])) for s in np.unique(split)},
                        "historical_accuracy_auroc": fam.historical_auroc},
-        "familiarity": {task: {score: {m: r4(v) if isinstance(v, float) else v for m, v in d.items()}
+        "familiarity": {task: {score: {m: r4(v) if isinstance(v, float) else v for m, v in d.items()
+                                       if m in ("auroc", "fpr_at_95_tpr", "n_in", "n_out")}
                                for score, d in scores.items()} for task, scores in fam.detection.items()},
         "fault_headline": fam.headline,
         "stability": {key: r4(v) for key, v in summary.items()},
