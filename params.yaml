@@ -199,6 +199,7 @@ encode:
       threshold_quantiles: [0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1]
       min_coverage: 0.9
       kth: 50
+      sparse_floor: 3.0e-3
     familiarity:
       knn_k: 50
       mahalanobis_components: 0

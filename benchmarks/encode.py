@@ -40,7 +40,7 @@ def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray]) -> None:
         tic = time.perf_counter()
         doc = encoder.front_end.tokens(im)
         mid = time.perf_counter()
-        encoder.topics.transform([doc])
+        encoder.layout([doc])
         t_words += mid - tic
         t_hdp += time.perf_counter() - mid
     n = len(images)
@@ -51,16 +51,17 @@ def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray]) -> None:
 
 
 def bench_similarity(stored: np.ndarray, queries: np.ndarray, eps: float, threshold: float,
-                     correct: np.ndarray, blocks: int) -> None:
+                     correct: np.ndarray, blocks: int, floor: float) -> None:
     rng = np.random.default_rng(0)
     print(f"similarity, one query at a time ({len(queries)} queries, layouts of {blocks} × "
-          f"{stored.shape[1] // blocks} topics, one thread)")
+          f"{stored.shape[1] // blocks} topics, one thread, "
+          + (f"sparse bank: weights < {floor:g} absent)" if floor else "dense bank)"))
     for size in (1_000, 10_000, 100_000):
         reps = int(np.ceil(size / len(stored)))
         bank_topics = np.concatenate([stored] * reps)[:size]
         if reps > 1:  # replicas get a little jitter so they are not exact copies (renormalised by smooth)
             bank_topics = bank_topics * rng.uniform(0.9, 1.1, bank_topics.shape)
-        bank = similarity.Bank.from_topics(bank_topics, eps, blocks=blocks)
+        bank = similarity.Bank.from_topics(bank_topics, eps, blocks=blocks, floor=floor)
         ok = np.resize(correct, size)
         similarity.familiarity(queries[:1], bank, ok, threshold)
         tic = time.perf_counter()
@@ -93,8 +94,9 @@ def main() -> None:
     with threadpool_limits(1):
         bench_encode(encoder, images)
         queries = stored[rng.choice(len(stored), args.queries, replace=False)]
-        bench_similarity(stored, queries, params.similarity.eps, threshold, bank.column("correct").to_numpy(),
-                         encoder.blocks)
+        for floor in (0.0, params.similarity.sparse_floor):
+            bench_similarity(stored, queries, params.similarity.eps, threshold, bank.column("correct").to_numpy(),
+                             encoder.blocks, floor)
     size = bank_path.stat().st_size
     print(f"memory bank: {bank.num_rows:,} experiences, {size / bank.num_rows:.0f} bytes each on disk "
           f"(the layout alone: {4 * stored.shape[1]} bytes as float32)")

@@ -651,6 +651,8 @@ class SimilarityParams:
                                                   doc="candidate thresholds: quantiles of held-out KL to the bank")
     min_coverage: float = spec(0.9, ge=0, le=1, doc="share of held-out frames that must have a similar experience")
     kth: int = spec(50, ge=1, doc="familiarity score: KL to the k-th most similar stored experience")
+    sparse_floor: float = spec(3.0e-3, ge=0, lt=1, doc="stored topic weights below this count as absent "
+                               "(a sparse bank: fast queries; 0: dense, every weight kept)")
 
 
 @dataclasses.dataclass(frozen=True)

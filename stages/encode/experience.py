@@ -132,7 +132,7 @@ def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndar
     split = meta["split"].to_numpy()
     fit = split == "fit"
     groups = _path_groups(meta)
-    bank = similarity.Bank.from_topics(topics[fit], sp.eps, groups[fit], blocks)
+    bank = similarity.Bank.from_topics(topics[fit], sp.eps, groups[fit], blocks, sp.sparse_floor)
     correct = meta["correct"].to_numpy().astype(float)
     seconds = {}
     val = split == "val"

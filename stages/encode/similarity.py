@@ -14,6 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import sparse
 
 # Queries per block of the (queries × bank) KL matrix: bounds memory to ~block × n_bank × 8 bytes.
 QUERY_BLOCK = 512
@@ -35,28 +36,44 @@ def smooth(p: np.ndarray, eps: float, blocks: int = 1) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Bank:
-    """The stored side of Eq. 21: smoothed log Q, and the group of each row (for exclusion)."""
+    """The stored side of Eq. 21, kept sparse, and the group of each row (for exclusion).
 
-    log_q: np.ndarray            # (n_b, K) float64
+    A stored weight below ``floor`` counts as absent (0) before the ε smoothing, so each stored
+    row is ε everywhere but on a few topics. With Q_ck = (q_ck + ε) / Z_c per block c,
+    log Q_ck = log ε + S_ck − log Z_c where S_ck = log(1 + q_ck / ε) is zero off the kept
+    topics; since every block of a smoothed query sums to 1,
+
+        Σ P log Q = B · log ε + P · S − Σ_c log Z_c,
+
+    a sparse matrix–vector product plus one stored number per row: exact for the floored bank,
+    and what makes a query against 100k layouts cheap (a dense log Q is memory-bound). ``floor = 0``
+    keeps every weight (the dense Eq. 21).
+    """
+
+    s: sparse.csr_matrix         # (n_b, K) S_ck = log(1 + q_ck / ε) on the kept weights
+    log_z: np.ndarray            # (n_b,) Σ_c log Z_c
     groups: np.ndarray           # (n_b,) int64 group id (e.g. a path); -1: none
     eps: float
     blocks: int = 1              # distributions per row (a layout's grid cells)
 
     @classmethod
     def from_topics(cls, topics: np.ndarray, eps: float, groups: np.ndarray | None = None,
-                    blocks: int = 1) -> "Bank":
-        q = smooth(topics, eps, blocks)
+                    blocks: int = 1, floor: float = 0.0) -> "Bank":
+        smooth(topics, eps, blocks)  # validates shape, blocks and values
+        q = np.asarray(topics, dtype=np.float64)
+        q = np.where(q >= floor, q, 0.0) if floor > 0 else q
+        z = (q + eps).reshape(len(q), blocks, -1).sum(axis=2)
         g = np.full(len(q), -1, np.int64) if groups is None else np.asarray(groups, np.int64)
         if len(g) != len(q):
             raise ValueError(f"bank groups: {len(g)} ids for {len(q)} stored experiences")
-        return cls(np.log(q), g, eps, blocks)
+        return cls(sparse.csr_matrix(np.log1p(q / eps)), np.log(z).sum(axis=1), g, eps, blocks)
 
     @property
     def n_topics(self) -> int:
-        return self.log_q.shape[1]
+        return self.s.shape[1]
 
     def __len__(self) -> int:
-        return len(self.log_q)
+        return self.s.shape[0]
 
 
 def kl_to_bank(p: np.ndarray, bank: Bank, query_groups: np.ndarray | None = None) -> np.ndarray:
@@ -71,7 +88,8 @@ def kl_to_bank(p: np.ndarray, bank: Bank, query_groups: np.ndarray | None = None
                          f"{bank.n_topics} (encoded by another encoder?)")
     ps = smooth(p, bank.eps, bank.blocks)
     neg_entropy = (ps * np.log(ps)).sum(axis=1, keepdims=True)
-    kl = neg_entropy - ps @ bank.log_q.T
+    cross = bank.blocks * np.log(bank.eps) + np.asarray(bank.s @ ps.T).T - bank.log_z[None, :]
+    kl = neg_entropy - cross
     np.maximum(kl, 0.0, out=kl)  # rounding can leave -1e-16 where P == Q
     if query_groups is not None:
         qg = np.asarray(query_groups, np.int64)

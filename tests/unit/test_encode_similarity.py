@@ -32,6 +32,20 @@ def test_kl_of_a_distribution_to_itself_is_zero_and_smoothing_removes_log0():
     assert kl[0, 1] > 0 and kl[1, 0] > 0
 
 
+def test_a_floored_bank_is_exactly_the_dense_kl_of_its_floored_topics():
+    rng = np.random.default_rng(7)
+    p, q = _dists(rng, 5, 8, conc=0.1), _dists(rng, 40, 8, conc=0.1)
+    eps, floor = 1e-3, 0.02
+    sparse_bank = similarity.Bank.from_topics(q, eps, floor=floor, blocks=2)
+    floored = np.where(q >= floor, q, 0.0)
+    dense = similarity.Bank.from_topics(floored, eps, blocks=2)
+    assert sparse_bank.s.nnz < 0.8 * q.size
+    assert np.allclose(similarity.kl_to_bank(p, sparse_bank), similarity.kl_to_bank(p, dense), rtol=1e-12)
+    ps, qs = similarity.smooth(p, eps, 2), similarity.smooth(floored, eps, 2)
+    want = entropy(ps[1, :4], qs[3, :4]) + entropy(ps[1, 4:], qs[3, 4:])
+    assert similarity.kl_to_bank(p, sparse_bank)[1, 3] == pytest.approx(want, rel=1e-10)
+
+
 def test_same_group_rows_are_excluded():
     rng = np.random.default_rng(1)
     q = _dists(rng, 6, 5)
