@@ -258,7 +258,9 @@ def stability(topics: np.ndarray, meta: pd.DataFrame, params: EncodeObstaclePara
     healthy = (~meta["fault"].to_numpy()) & (meta["world"].to_numpy() == "train")
     groups = _path_groups(meta)
     idx = np.flatnonzero(healthy)
-    consec = consistency.consecutive_kl(topics[idx], groups[idx], meta["step"].to_numpy()[idx], eps, blocks)
+    # train world only, so the path number names the sequence
+    consec = consistency.consecutive_kl(topics[idx], meta["path"].to_numpy()[idx], meta["step"].to_numpy()[idx],
+                                        eps, blocks)
     rng = np.random.default_rng(params.seed)
     grid = consistency.group_kl_grid(topics[idx], meta["property"].to_numpy()[idx], ENVIRONMENT_PROPERTIES,
                                      params.consistency.pairs_per_cell, eps, rng, exclude=groups[idx],

@@ -18,7 +18,7 @@ def consecutive_figure(consecutive: pd.DataFrame, sequences: list, title: str):
     ax.set_xlabel("frame (step along the path)")
     ax.set_ylabel("KL(frame ‖ next frame)")
     ax.set_title(title, fontsize=9)
-    ax.legend(fontsize=7, title="path", title_fontsize=7)
+    ax.legend(fontsize=7, title="train-world path", title_fontsize=7)
     fig.tight_layout()
     return fig
 

@@ -153,9 +153,10 @@ def _plots(consec, grid, fam, meta, lift, names, expr, params) -> None:
     artifacts.write_csv(consec, PLOTS / "consecutive_kl.csv")
     artifacts.write_csv(grid, PLOTS / "property_kl_grid.csv")
     rng = np.random.default_rng(params.seed)
-    seqs = list(rng.choice(consec["sequence"].unique(), min(params.consistency.example_paths,
-                                                            consec["sequence"].nunique()), replace=False))
-    artifacts.save_figure(figures.consecutive_figure(consec, seqs, "Figure 35: frame-to-frame KL along two paths"),
+    lengths = consec.groupby("sequence").size()
+    whole = lengths.index[lengths == lengths.max()].to_numpy()      # paths with no fault: every step
+    seqs = list(rng.choice(whole, min(params.consistency.example_paths, len(whole)), replace=False))
+    artifacts.save_figure(figures.consecutive_figure(consec, seqs, "Figure 35: frame-to-frame KL along two healthy paths"),
                           PLOTS / "fig35_consecutive_kl.png")
     artifacts.save_figure(figures.grid_figure(grid, ENVIRONMENT_PROPERTIES,
                                               "Figure 37: mean KL between frames of two properties"),
