@@ -88,6 +88,7 @@ simulate:
       arena_size: 90.0
       min_gap: 3.0
       kinds: [building, jersey_barrier, wall, red_smooth]
+      ground: grass
     # The test world meets what the train world never shows (issue 8's shift): only kinds absent from
     # train (thin, reflective, oddly coloured, moving-looking, organic), asphalt instead of grass, and a
     # denser layout. Chosen by the trained classifier's accuracy on candidate worlds (held-out
