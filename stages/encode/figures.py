@@ -52,10 +52,12 @@ def familiarity_figure(counts: dict[str, np.ndarray], title: str):
     top = max((c.max() for c in counts.values() if len(c)), default=1)
     bins = np.concatenate([[0], np.logspace(0, np.log10(max(top, 1) + 1), 30)])
     for name, c in counts.items():
-        ax.hist(np.asarray(c) + 0.5, bins=bins + 0.5, histtype="step", density=True, label=f"{name} (n={len(c)})")
+        # share of the group's frames per bin (a density over log-width bins would hide the wide ones)
+        ax.hist(np.asarray(c) + 0.5, bins=bins + 0.5, histtype="step", weights=np.full(len(c), 1 / max(len(c), 1)),
+                label=f"{name} (n={len(c)})")
     ax.set_xscale("log")
     ax.set_xlabel("similar experiences in the memory bank (+0.5)")
-    ax.set_ylabel("density")
+    ax.set_ylabel("share of frames")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
