@@ -191,6 +191,7 @@ def assess_familiarity(topics: np.ndarray, meta: pd.DataFrame, features: np.ndar
     modes = meta["fault_mode"].to_numpy()
     for mode in sorted(set(modes[fault])):
         tasks[f"fault_{mode}_vs_test"] = (split == "test", fault & (world == "test") & (modes == mode))
+        tasks[f"fault_{mode}_vs_val"] = (val, fault & (world == "train") & (modes == mode))
     detection = {}
     for task, (inside, outside) in tasks.items():
         if inside.any() and outside.any():
