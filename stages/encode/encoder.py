@@ -67,18 +67,13 @@ class ExperienceEncoder:
             return list(docs), self.front_end.n_vocab_
         return [c for d in docs for c in self.front_end.cell_documents(d)], self.front_end.cell_vocab
 
-    def fit(self, items: Sequence[Any], max_topic_docs: int | None = None, seed: int = 0) -> "ExperienceEncoder":
+    def fit(self, items: Sequence[Any]) -> "ExperienceEncoder":
         """Fit the vocabulary and the topics on ``items`` (train-world only)."""
         self.front_end.fit(items)
-        docs = self.front_end.transform(items)
-        return self.fit_topics(docs, max_topic_docs, seed)
+        return self.fit_topics(self.front_end.transform(items))
 
-    def fit_topics(self, docs: Sequence[np.ndarray], max_topic_docs: int | None = None,
-                   seed: int = 0) -> "ExperienceEncoder":
-        """Fit the topics on already tokenised train documents (a seeded subsample if capped)."""
-        if max_topic_docs and len(docs) > max_topic_docs:
-            keep = np.sort(np.random.default_rng(seed).choice(len(docs), max_topic_docs, replace=False))
-            docs = [docs[i] for i in keep]
+    def fit_topics(self, docs: Sequence[np.ndarray]) -> "ExperienceEncoder":
+        """Fit the topics on already tokenised train documents (the caller picks which)."""
         self.topics.fit(*self.topic_documents(docs))
         self.version_ = self._fingerprint()
         return self
