@@ -169,6 +169,7 @@ stages:
       - stages/encode/interpreter.py
       - stages/encode/bank.py
       - stages/encode/figures.py
+      - stages/record/recording.py
       - stages/record/obstacles.py
       - stages/record/hooks.py
       - stages/train/classifier.py
@@ -194,6 +195,94 @@ stages:
       - plots/encode_obstacles:
           cache: false
 
+  cluster_obstacles:
+    cmd: python -m stages.cluster.obstacles
+    deps:
+      - data/record/obstacle_activations.parquet
+      - data/simulate/obstacle_frames.parquet
+      - data/encode/obstacle_memory_bank.parquet
+      - stages/cluster/obstacles.py
+      - stages/cluster/core.py
+      - stages/cluster/strategies.py
+      - stages/cluster/embedding.py
+      - stages/cluster/figures.py
+      - stages/encode/bank.py
+      - stages/record/recording.py
+      - stages/record/obstacles.py
+      - stages/record/hooks.py
+      - stages/train/classifier.py
+      - stages/simulate/camera.py
+      - stages/simulate/frames.py
+      - stages/simulate/world.py
+      - stages/simulate/lidar.py
+      - stages/simulate/labels.py
+      - stages/artifacts.py
+    params:
+      - cluster.obstacles
+    outs:
+      - data/cluster/obstacle_strategies.parquet
+      - data/cluster/obstacle_clusterer.joblib
+      - data/cluster/obstacle_memory_bank.parquet
+      - data/cluster/obstacle_gallery
+      - data/cluster/obstacle_timings.json
+    metrics:
+      - metrics/cluster_obstacles.json:
+          cache: false
+    plots:
+      - plots/cluster_obstacles:
+          cache: false
+
+  predict_obstacles:
+    cmd: python -m stages.predict.obstacles
+    deps:
+      - data/record/obstacle_activations.parquet
+      - data/encode/obstacle_topics.parquet
+      - data/encode/obstacle_familiarity.parquet
+      - data/encode/obstacle_topic_labels.parquet
+      - data/cluster/obstacle_strategies.parquet
+      - data/cluster/obstacle_clusterer.joblib
+      - data/cluster/obstacle_memory_bank.parquet
+      - stages/predict/obstacles.py
+      - stages/predict/assess.py
+      - stages/predict/models.py
+      - stages/predict/features.py
+      - stages/predict/explain.py
+      - stages/predict/evaluation.py
+      - stages/predict/risk.py
+      - stages/predict/trust.py
+      - stages/predict/confidnet.py
+      - stages/predict/figures.py
+      - stages/cluster/obstacles.py
+      - stages/cluster/core.py
+      - stages/cluster/strategies.py
+      - stages/cluster/embedding.py
+      - stages/cluster/figures.py
+      - stages/encode/bank.py
+      - stages/encode/interpreter.py
+      - stages/record/recording.py
+      - stages/record/obstacles.py
+      - stages/record/hooks.py
+      - stages/train/classifier.py
+      - stages/simulate/camera.py
+      - stages/simulate/frames.py
+      - stages/simulate/world.py
+      - stages/simulate/lidar.py
+      - stages/simulate/labels.py
+      - stages/artifacts.py
+    params:
+      - predict.obstacles
+    outs:
+      - data/predict/obstacle_assessments.parquet
+      - data/predict/obstacle_shap.parquet
+      - data/predict/obstacle_models
+      - data/predict/obstacle_timings.json
+    metrics:
+      - metrics/predict_obstacles.json:
+          cache: false
+    plots:
+      - plots/predict_obstacles:
+          cache: false
+
   cluster_pursuit:
     cmd: python -m stages.cluster.pursuit
     deps:
@@ -201,12 +290,14 @@ stages:
       - data/record/pursuit_games.parquet
       - data/record/pursuit_steps.parquet
       - stages/cluster/pursuit.py
-      - stages/cluster/analysis.py
+      - stages/cluster/pursuit_analysis.py
+      - stages/cluster/pursuit_descriptors.py
+      - stages/cluster/pursuit_figures.py
+      - stages/cluster/core.py
       - stages/cluster/behaviours.py
       - stages/cluster/embedding.py
       - stages/cluster/strategies.py
       - stages/cluster/commitment.py
-      - stages/cluster/descriptors.py
       - stages/cluster/figures.py
       - stages/record/activations.py
       - stages/record/hooks.py
@@ -293,6 +384,26 @@ plots:
       x: auroc
       y:
         plots/encode_obstacles/familiarity_auroc.csv: score
+  - cluster_obstacles_elbow:
+      template: linear
+      x: k
+      y:
+        plots/cluster_obstacles/elbow.csv: inertia
+  - cluster_obstacles_embedding:
+      template: scatter
+      x: x
+      y:
+        plots/cluster_obstacles/embedding.csv: y
+  - predict_obstacles_risk_coverage_test:
+      template: linear
+      x: coverage
+      y:
+        plots/predict_obstacles/risk_coverage_test.csv: risk
+  - predict_obstacles_strategy_sensitivity_k:
+      template: linear
+      x: k
+      y:
+        plots/predict_obstacles/strategy_sensitivity_k.csv: [holdout_accuracy, majority_share]
   - cluster_pursuit_elbow:
       template: linear
       x: k

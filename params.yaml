@@ -215,6 +215,27 @@ encode:
       example_paths: 2
 
 cluster:
+  obstacles:
+    seed: 0
+    fit_rows: 6000
+    embedding:
+      pca_components: 50
+      n_neighbors: 50
+      min_dist: 0.1
+      n_components: 2
+      n_epochs: 200
+    k:
+      k_min: 2
+      k_max: 20
+      elbow_tolerance: 0.8
+      homogeneity_tolerance: 0.01
+      force_k: 0
+      n_init: 3
+      max_iter: 100
+    knn_neighbors: 15
+    cv_folds: 5
+    gallery_per_strategy: 16
+    label_min_lift: 1.2
   pursuit:
     seed: 0
     policy: ddpg_full
@@ -259,3 +280,65 @@ cluster:
     behind_angle: 1.0
     favourable_angle: 2.0
     max_volatility_curves: 1000
+
+predict:
+  obstacles:
+    seed: 0
+    threads: 2
+    calibrate_fraction: 0.5
+    strategy:
+      model: auto
+      tree:
+        max_iter: 200
+        learning_rate: 0.1
+        max_depth: 6
+        max_leaf_nodes: 31
+        l2_regularization: 0.0
+        early_stopping: true
+      mlp:
+        hidden: [128, 64]
+        epochs: 60
+        lr: 1.0e-3
+        batch_size: 256
+        weight_decay: 1.0e-4
+        dropout: 0.1
+      merge_groups: 4
+      sensitivity_k: [4, 6, 8, 11, 14]
+    performance:
+      model: auto
+      tree:
+        max_iter: 200
+        learning_rate: 0.05
+        max_depth: 4
+        max_leaf_nodes: 31
+        l2_regularization: 0.0
+        early_stopping: true
+      mlp:
+        hidden: [128, 64]
+        epochs: 60
+        lr: 1.0e-3
+        batch_size: 256
+        weight_decay: 1.0e-4
+        dropout: 0.1
+      calibration: isotonic
+    baselines:
+      trust_k: 10
+      trust_alpha: 0.0
+      trust_pca: 50
+      confidnet_hidden: [256]
+      confidnet_epochs: 30
+    explain:
+      n_sigma: 2.0
+      top_conditions: 3
+      mlp_background: 100
+      beeswarm_rows: 1000
+      forest_trees: 100
+      forest_depth: 10
+    analyzer:
+      min_similar: 1
+      min_expected_accuracy: 0.0
+      target_passed_accuracy: 0.98
+    triage:
+      train_world: 500
+      test_world: 400
+      fault: 100

@@ -21,10 +21,9 @@ import numpy as np
 import pyarrow as pa
 
 from stages import artifacts
-from stages.cluster.analysis import make_clusterer
 from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
-from stages.cluster.embedding import BehaviourEmbedding
+from stages.cluster.core import make_clusterer, make_embedder
 from stages.params import ClusterPursuitParams
 
 DIM = 702
@@ -99,14 +98,12 @@ def main() -> None:
         c = p.commitment
         commitments(source(), c.horizon_step, c.signed_channels, c.signed_mode, c.signed_shift)
         times["commitment"] = time.perf_counter() - t
-    clusterer = make_clusterer(p).fit(b.X, outcomes)
+    clusterer = make_clusterer(p.embedding, p.k, p.seed).fit(b.X, outcomes)
     times["PCA + UMAP (behaviours)"] = clusterer.timings_["umap_s"]
     times[f"k sweep ({p.k.k_min}..{p.k.k_max})"] = clusterer.timings_["k_sweep_s"]
     acts = assemble(synthetic_actions(n), p.behaviours.length, p.behaviours.method, 500)
     t = time.perf_counter()
-    e = p.embedding
-    BehaviourEmbedding(e.pca_components, e.n_neighbors, e.min_dist, e.n_components, e.n_epochs or None,
-                       p.seed).fit(acts.X)
+    make_embedder(p.embedding, p.seed).fit(acts.X)
     times["UMAP (actions)"] = time.perf_counter() - t
     print(f"cluster benchmark: {n} synthetic games × ~300 steps × {DIM}, behaviours {b.X.shape}, "
           f"k = {clusterer.n_clusters_}")

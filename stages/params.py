@@ -542,7 +542,7 @@ class KChoiceParams:
 
     def __post_init__(self) -> None:
         if self.k_min >= self.k_max:
-            raise ParamsError(f"params.yaml: cluster.pursuit.k.k_min must be < k_max ({self.k_max}), got {self.k_min}")
+            raise ParamsError(f"params.yaml: k.k_min must be < k_max ({self.k_max}), got {self.k_min}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -695,3 +695,133 @@ class EncodeObstacleParams:
     interpreter: InterpreterParams = spec(InterpreterParams(), doc="Element Interpreter")
     consistency: ConsistencyParams = spec(ConsistencyParams(), doc="stability and consistency")
     threads: int = spec(2, ge=1, doc="CPU threads of the baselines' linear algebra")
+
+
+# --------------------------------------------------------------------------------------------
+# Obstacle strategies (Chapter 4 §4, DESIGN.md §6): cluster.obstacles — the generic clusterer on frames.
+# --------------------------------------------------------------------------------------------
+@dataclasses.dataclass(frozen=True)
+class ClusterObstacleParams:
+    """cluster.obstacles: the classifier's 4096-d penultimate activations → strategies (one item = one frame)."""
+
+    seed: int = spec(0, ge=0, doc="random_state of the fit sample, PCA, UMAP, k-means and the gallery draw")
+    fit_rows: int = spec(6000, ge=10, doc="fit-split frames sampled to fit PCA + UMAP + k-means (bounds the cost); "
+                                          "every frame is then assigned by the fitted clusterer")
+    embedding: EmbeddingParams = spec(EmbeddingParams(pca_components=50, n_neighbors=50, n_epochs=200),
+                                      doc="PCA + UMAP")
+    k: KChoiceParams = spec(KChoiceParams(), doc="elbow sweep and the choice of k (outcome: correct / incorrect)")
+    knn_neighbors: int = spec(15, ge=1, doc="k of the k-NN correct/incorrect classifier that measures separability")
+    cv_folds: int = spec(5, ge=2, doc="stratified folds of the separability score")
+    gallery_per_strategy: int = spec(16, ge=0, doc="frames per strategy in the gallery contact sheets")
+    label_min_lift: float = spec(1.2, ge=1, doc="a property or expert label names a strategy when its lift is at least this")
+
+
+# --------------------------------------------------------------------------------------------
+# Competency predictors (Chapter 4 §5–7, DESIGN.md §6): predict.obstacles.
+# --------------------------------------------------------------------------------------------
+PREDICTOR_MODELS = ("auto", "hgb", "mlp")
+
+
+@dataclasses.dataclass(frozen=True)
+class TreeModelParams:
+    """The gradient-boosted tree model (scikit-learn HistGradientBoostingClassifier)."""
+
+    max_iter: int = spec(200, ge=1, doc="boosting iterations")
+    learning_rate: float = spec(0.1, gt=0, doc="shrinkage")
+    max_depth: int = spec(6, ge=1, doc="tree depth (bounds TreeExplainer's per-row cost)")
+    max_leaf_nodes: int = spec(31, ge=2, doc="leaves per tree")
+    l2_regularization: float = spec(0.0, ge=0, doc="L2 penalty on leaf values")
+    early_stopping: bool = spec(True, doc="stop on an internal 10 % validation split of the fit rows")
+
+
+@dataclasses.dataclass(frozen=True)
+class MLPParams:
+    """The torch MLP of the text (Figure 49): inputs → hidden ReLU layers → class logits."""
+
+    hidden: tuple[int, ...] = spec((128, 64), ge=1, doc="hidden layer widths")
+    epochs: int = spec(60, ge=1, doc="training epochs")
+    lr: float = spec(1.0e-3, gt=0, doc="Adam learning rate")
+    batch_size: int = spec(256, ge=1, doc="minibatch size")
+    weight_decay: float = spec(1.0e-4, ge=0, doc="Adam weight decay")
+    dropout: float = spec(0.1, ge=0, lt=1, doc="dropout after each hidden layer")
+
+
+@dataclasses.dataclass(frozen=True)
+class StrategyPredictorParams:
+    """predict.obstacles.strategy: topics → strategy."""
+
+    model: str = spec("auto", choices=PREDICTOR_MODELS, doc="auto: the higher calibration-split accuracy")
+    tree: TreeModelParams = spec(TreeModelParams(), doc="tree model")
+    mlp: MLPParams = spec(MLPParams(), doc="MLP")
+    merge_groups: int = spec(4, ge=1, doc="merge the most-confused strategies down to this many groups (Figure 53)")
+    sensitivity_k: tuple[int, ...] = spec((4, 6, 8, 11, 14), ge=2, doc="k values of the sensitivity table "
+                                                                        "(k-means refitted on the same embedding)")
+
+
+@dataclasses.dataclass(frozen=True)
+class PerformancePredictorParams:
+    """predict.obstacles.performance: topics + p(blocked) → will the classifier be right?"""
+
+    model: str = spec("auto", choices=PREDICTOR_MODELS, doc="auto: the higher calibration-split failure AUROC")
+    tree: TreeModelParams = spec(TreeModelParams(max_iter=200, learning_rate=0.05, max_depth=4), doc="tree model")
+    mlp: MLPParams = spec(MLPParams(), doc="MLP")
+    calibration: str = spec("isotonic", choices=("isotonic", "sigmoid"),
+                            doc="calibration map fitted on the calibration split (isotonic or Platt)")
+
+
+@dataclasses.dataclass(frozen=True)
+class BaselineScoreParams:
+    """predict.obstacles.baselines: the practitioner's failure-detection scores."""
+
+    trust_k: int = spec(10, ge=1, doc="Trust Score: k of the density filter")
+    trust_alpha: float = spec(0.0, ge=0, lt=1, doc="Trust Score: share of low-density training points dropped")
+    trust_pca: int = spec(50, ge=0, doc="Trust Score: PCA components of the penultimate features (0: all 4096)")
+    confidnet_hidden: tuple[int, ...] = spec((256,), ge=1, doc="ConfidNet-style regressor hidden widths")
+    confidnet_epochs: int = spec(30, ge=1, doc="ConfidNet-style regressor epochs")
+
+
+@dataclasses.dataclass(frozen=True)
+class ExplainParams:
+    """predict.obstacles.explain: SHAP values, conditions and the Gini comparison (Figures 57, 59)."""
+
+    n_sigma: float = spec(2.0, gt=0, doc="a topic is 'high'/'low' beyond its train-world mean ± n_sigma·σ")
+    top_conditions: int = spec(3, ge=1, doc="driving topics named per prediction")
+    mlp_background: int = spec(100, ge=1, doc="background rows of the MLP's SHAP explainer")
+    beeswarm_rows: int = spec(1000, ge=10, doc="rows drawn in each beeswarm")
+    forest_trees: int = spec(100, ge=1, doc="random forest of the Gini comparison")
+    forest_depth: int = spec(10, ge=1, doc="its depth")
+
+
+@dataclasses.dataclass(frozen=True)
+class AnalyzerParams:
+    """predict.obstacles.analyzer: 'continue normal operation' or 'manual override recommended'."""
+
+    min_similar: int = spec(1, ge=0, doc="unfamiliar below this many similar stored experiences")
+    min_expected_accuracy: float = spec(0.0, ge=0, le=1, doc="low expected performance below this (0: choose on the "
+                                                             "calibration split, the lowest meeting target_passed_accuracy)")
+    target_passed_accuracy: float = spec(0.98, gt=0, le=1, doc="accuracy wanted on passed calibration frames")
+
+
+@dataclasses.dataclass(frozen=True)
+class TriageParams:
+    """predict.obstacles.triage: the text's 1,000-image scenario on a fixed, seeded mixed set."""
+
+    train_world: int = spec(500, ge=0, doc="held-out train-world frames drawn")
+    test_world: int = spec(400, ge=0, doc="test-world frames drawn")
+    fault: int = spec(100, ge=0, doc="sensor-fault frames drawn")
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictObstacleParams:
+    """predict.obstacles: strategy and performance predictors, conditions, analyzer, triage."""
+
+    seed: int = spec(0, ge=0, doc="seed of the calibration split, the models and the draws")
+    threads: int = spec(2, ge=1, doc="CPU threads of torch and the tree models")
+    calibrate_fraction: float = spec(0.5, gt=0, lt=1, doc="share of the held-out train-world paths used to choose "
+                                                           "and calibrate; the rest only report")
+    strategy: StrategyPredictorParams = spec(StrategyPredictorParams(), doc="strategy predictor")
+    performance: PerformancePredictorParams = spec(PerformancePredictorParams(), doc="performance predictor")
+    baselines: BaselineScoreParams = spec(BaselineScoreParams(), doc="baseline scores")
+    explain: ExplainParams = spec(ExplainParams(), doc="SHAP and conditions")
+    analyzer: AnalyzerParams = spec(AnalyzerParams(), doc="information analyzer")
+    triage: TriageParams = spec(TriageParams(), doc="triage experiment")

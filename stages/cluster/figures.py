@@ -1,6 +1,10 @@
-"""The figures of Chapter 3 (17–21, 23–25) and the strategy gallery's trajectory images.
+"""Domain-agnostic figures of strategy discovery: the elbow, embeddings by outcome and by strategy,
+each strategy's outcome mix, and strategy × category heatmaps (lift of a property, counts of a label).
 
-Each function takes in-memory tables and returns a matplotlib figure; the stage saves them.
+Each function takes in-memory arrays or tables (those of :mod:`stages.cluster.core` and the
+clusterer's) and returns a matplotlib figure; the stage saves them. Outcome colours are the caller's
+(``colours``: outcome → colour, in legend order); without them each outcome gets a colour of the cycle.
+The pursuit figures are :mod:`stages.cluster.pursuit_figures`.
 """
 from __future__ import annotations
 
@@ -13,48 +17,56 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
-from stages.params import GameParams  # noqa: E402
-from stages.simulate.render import draw_game  # noqa: E402
-
-OUTCOME_COLOURS = {"win": "tab:green", "timeout_loss": "tab:orange", "max_dist_loss": "tab:blue"}
-_POINT = dict(alpha=0.6, linewidths=0)
+POINT_STYLE = dict(alpha=0.6, linewidths=0)
 
 
-def _size(n: int) -> float:
-    """Marker area that stays visible for 60 games and does not blot 5,000."""
+def marker_size(n: int) -> float:
+    """Marker area that stays visible for 60 points and does not blot 5,000."""
     return float(np.clip(20000 / max(n, 1), 3, 30))
 
 
-def _scatter_by_outcome(ax, xy: np.ndarray, outcome: np.ndarray, title: str) -> None:
-    for o, c in OUTCOME_COLOURS.items():
+def outcome_colours(outcomes: Sequence, colours: Mapping[str, str] | None = None) -> dict[str, str]:
+    """Outcome → colour: ``colours``' outcomes first, in their order, then any others (sorted) in grey,
+    or, without ``colours``, the colour cycle over the sorted outcomes."""
+    seen = sorted(set(np.asarray(outcomes).tolist()))
+    if colours is None:
+        return {o: f"C{i % 10}" for i, o in enumerate(seen)}
+    return {**colours, **{o: "grey" for o in seen if o not in colours}}
+
+
+def separability_text(sep: Mapping) -> str:
+    """One line of :func:`~stages.cluster.embedding.separability`'s k-NN accuracy and silhouette."""
+    knn, sil = sep.get("knn_accuracy"), sep.get("silhouette")
+    return (f"k-NN acc {knn:.3f}" if knn is not None else "k-NN acc n/a") + \
+        (f", silhouette {sil:.2f}" if sil is not None else "")
+
+
+def scatter_by_outcome(ax: plt.Axes, xy: np.ndarray, outcome: np.ndarray, title: str,
+                       colours: Mapping[str, str] | None = None) -> None:
+    """Draw a 2-D embedding on ``ax``, one colour (and legend entry with its count) per outcome."""
+    outcome = np.asarray(outcome)
+    for o, c in outcome_colours(outcome, colours).items():
         m = outcome == o
         if m.any():
-            ax.scatter(xy[m, 0], xy[m, 1], color=c, label=f"{o} ({int(m.sum())})", s=_size(len(xy)), **_POINT)
+            ax.scatter(xy[m, 0], xy[m, 1], color=c, label=f"{o} ({int(m.sum())})", s=marker_size(len(xy)),
+                       **POINT_STYLE)
     ax.set_title(title, fontsize=9)
     ax.set_xticks([])
     ax.set_yticks([])
     ax.legend(fontsize=7, markerscale=3, loc="best")
 
 
-def _sep_text(sep: Mapping) -> str:
-    knn, sil = sep.get("knn_accuracy"), sep.get("silhouette")
-    return (f"k-NN acc {knn:.3f}" if knn is not None else "k-NN acc n/a") + \
-        (f", silhouette {sil:.2f}" if sil is not None else "")
-
-
-def umap_by_outcome(strategies: pd.DataFrame, sep_b: Mapping, sep_a: Mapping) -> plt.Figure:
-    """Figure 17: the behaviour and the action embeddings coloured by outcome."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
-    out = strategies["outcome"].to_numpy()
-    _scatter_by_outcome(axes[0], strategies[["x", "y"]].to_numpy(), out, f"Behaviours (702 activations)\n{_sep_text(sep_b)}")
-    _scatter_by_outcome(axes[1], strategies[["action_x", "action_y"]].to_numpy(), out,
-                        f"Actions only\n{_sep_text(sep_a)}")
-    fig.suptitle("UMAP of behaviours vs actions, by game outcome (Figure 17)")
+def embedding_by_outcome(xy: np.ndarray, outcome: np.ndarray, title: str,
+                         colours: Mapping[str, str] | None = None) -> plt.Figure:
+    """A 2-D embedding coloured by outcome (one panel)."""
+    fig, ax = plt.subplots(figsize=(6, 5))
+    scatter_by_outcome(ax, xy, outcome, title, colours)
     return fig
 
 
-def elbow(table: pd.DataFrame) -> plt.Figure:
-    """Figure 18: inertia over k, the elbow candidates shaded, the chosen k marked; outcome entropy on the right."""
+def elbow(table: pd.DataFrame, title: str = "Elbow analysis") -> plt.Figure:
+    """Inertia over k (the clusterer's ``sweep_``), the elbow candidates shaded, the chosen k marked;
+    outcome entropy on the right."""
     fig, ax = plt.subplots(figsize=(7, 4.5))
     ax.plot(table["k"], table["inertia"], "o-", color="k", label="inertia")
     cands = table.loc[table["elbow_candidate"], "k"]
@@ -70,120 +82,95 @@ def elbow(table: pd.DataFrame) -> plt.Figure:
         ax2.plot(table["k"], table["outcome_entropy"], "s:", color="tab:purple", ms=4)
         ax2.set_ylabel("H(outcome | strategy) (nats)", color="tab:purple")
     ax.legend(fontsize=8)
-    ax.set_title("Elbow analysis (Figure 18)")
+    ax.set_title(title)
     return fig
 
 
-def strategy_outcomes(summary: pd.DataFrame) -> plt.Figure:
-    """Figure 19: each strategy's outcome mix as stacked bars, labelled with its suggested label."""
+def strategy_outcomes(summary: pd.DataFrame, outcome_names: Sequence[str],
+                      colours: Mapping[str, str] | None = None, count_column: str = "items",
+                      label_column: str | None = "label", ylabel: str = "share of items",
+                      title: str = "Strategy × outcome") -> plt.Figure:
+    """Each strategy's outcome mix as stacked bars (``share_<name>`` columns, as
+    :func:`~stages.cluster.core.outcome_shares` writes), ticked with its label (if ``label_column``)
+    and count."""
+    colour = outcome_colours(list(outcome_names), colours)
     fig, ax = plt.subplots(figsize=(max(6, 0.7 * len(summary) + 2), 4.5))
     x = np.arange(len(summary))
     bottom = np.zeros(len(summary))
-    for o, c in OUTCOME_COLOURS.items():
+    for o in outcome_names:
         v = summary[f"share_{o}"].to_numpy()
-        ax.bar(x, v, bottom=bottom, color=c, label=o)
+        ax.bar(x, v, bottom=bottom, color=colour[o], label=o)
         bottom += v
-    ax.set_xticks(x, [f"{s}\n{lab}\n(n={n})" for s, lab, n in zip(summary["strategy"], summary["label"],
-                                                                  summary["games"])], fontsize=7)
-    ax.set_ylabel("share of games")
+    labels = summary[label_column] if label_column else [None] * len(summary)
+    ax.set_xticks(x, [f"{s}\n{lab}\n(n={n})" if lab is not None else f"{s}\n(n={n})"
+                      for s, lab, n in zip(summary["strategy"], labels, summary[count_column])], fontsize=7)
+    ax.set_ylabel(ylabel)
     ax.set_ylim(0, 1)
     ax.legend(fontsize=8, loc="upper right")
-    ax.set_title("Strategy × outcome (Figure 19)")
+    ax.set_title(title)
     return fig
 
 
-def umap_by_strategy(strategies: pd.DataFrame, summary: pd.DataFrame, centers: np.ndarray) -> plt.Figure:
-    """Figure 20: the behaviour embedding coloured by strategy, each labelled at its centroid."""
+def embedding_by_strategy(xy: np.ndarray, labels: np.ndarray, centers: np.ndarray,
+                          label_names: Mapping[int, str] | None = None,
+                          title: str = "Strategies in the embedding") -> plt.Figure:
+    """A 2-D embedding coloured by strategy, each strategy named at its centroid (``centers``, indexed by
+    strategy) as ``s`` or ``s: label_names[s]``."""
+    labels = np.asarray(labels)
+    strategies = np.unique(labels)
     fig, ax = plt.subplots(figsize=(7.5, 6.5))
     cmap = plt.get_cmap("tab20")
-    for s in summary["strategy"]:
-        m = strategies["strategy"].to_numpy() == s
-        ax.scatter(strategies.loc[m, "x"], strategies.loc[m, "y"], color=cmap(s % 20), s=_size(len(strategies)), **_POINT)
-    label = dict(zip(summary["strategy"], summary["label"]))
+    for s in strategies:
+        m = labels == s
+        ax.scatter(xy[m, 0], xy[m, 1], color=cmap(s % 20), s=marker_size(len(xy)), **POINT_STYLE)
+    named = set(strategies.tolist())
     for s, (cx, cy) in enumerate(centers[:, :2]):
-        if s in label:
-            ax.annotate(f"{s}: {label[s]}", (cx, cy), fontsize=8, ha="center", weight="bold",
+        if s in named:
+            text = f"{s}: {label_names[s]}" if label_names is not None else f"{s}"
+            ax.annotate(text, (cx, cy), fontsize=8, ha="center", weight="bold",
                         bbox=dict(boxstyle="round,pad=0.2", fc="white", alpha=0.7))
     ax.set_xticks([])
     ax.set_yticks([])
-    ax.set_title("Strategies in the behaviour embedding (Figure 20)")
+    ax.set_title(title)
     return fig
 
 
-def umap_by_condition(strategies: pd.DataFrame, games: pd.DataFrame) -> plt.Figure:
-    """Figure 21: the behaviour embedding coloured by initial angle, initial distance and target speed."""
-    g = games.set_index("game_id").loc[strategies["game_id"]]
-    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8))
-    for ax, (col, cmap, name) in zip(axes, [("initial_angle", "twilight", "initial angle (rad)"),
-                                            ("initial_distance", "viridis", "initial distance (m)"),
-                                            ("target_speed", "plasma", "target speed (m/s)")]):
-        sc = ax.scatter(strategies["x"], strategies["y"], c=g[col].to_numpy(), cmap=cmap, s=_size(len(g)), **_POINT)
-        fig.colorbar(sc, ax=ax, shrink=0.8)
-        ax.set_title(name, fontsize=9)
-        ax.set_xticks([])
-        ax.set_yticks([])
-    fig.suptitle("Behaviour embedding by condition (Figure 21)")
+def _heatmap(matrix: pd.DataFrame, values: np.ndarray, text: np.ndarray, cmap: str, title: str,
+             colour_label: str, **norm) -> plt.Figure:
+    """Strategies down, categories across, ``values`` as colour and ``text`` written in each cell."""
+    n_s, n_c = matrix.shape
+    fig, ax = plt.subplots(figsize=(max(5, 0.8 * n_c + 3), max(3.5, 0.4 * n_s + 1.5)))
+    im = ax.imshow(values, cmap=cmap, aspect="auto", **norm)
+    fig.colorbar(im, ax=ax, shrink=0.8, label=colour_label)
+    ax.set_xticks(np.arange(n_c), [str(c) for c in matrix.columns], rotation=45, ha="right", fontsize=8)
+    ax.set_yticks(np.arange(n_s), [str(s) for s in matrix.index], fontsize=8)
+    ax.set_xlabel(str(matrix.columns.name or "category"))
+    ax.set_ylabel(str(matrix.index.name or "strategy"))
+    if n_s * n_c <= 400:                                   # beyond that the numbers are unreadable
+        for i in range(n_s):
+            for j in range(n_c):
+                ax.text(j, i, text[i, j], ha="center", va="center", fontsize=7)
+    ax.set_title(title)
     return fig
 
 
-def volatility_curves(commitment: pd.DataFrame, outcome_of: Mapping[int, str], max_curves: int,
-                      seed: int) -> plt.Figure:
-    """Figure 23: receding-horizon volatility against horizon start, one line per game, by outcome."""
-    fig, ax = plt.subplots(figsize=(8, 5))
-    rng = np.random.default_rng(seed)
-    rows = commitment if len(commitment) <= max_curves else \
-        commitment.iloc[np.sort(rng.choice(len(commitment), max_curves, replace=False))]
-    seen = set()
-    for r in rows.itertuples():
-        o = outcome_of[int(r.game_id)]
-        ax.plot(r.horizon_starts, r.volatility, color=OUTCOME_COLOURS.get(o, "grey"), lw=0.6, alpha=0.5,
-                label=o if o not in seen else None)
-        seen.add(o)
-    ax.set_xlabel("horizon start t0 (step)")
-    ax.set_ylabel("volatility Σ_n H_n(τ) (nats)")
-    ax.legend(fontsize=8)
-    ax.set_title(f"Receding-horizon volatility, {len(rows)} games (Figure 23)")
-    return fig
+def lift_heatmap(lift_table: pd.DataFrame, title: str = "Strategy × property lift") -> plt.Figure:
+    """:func:`~stages.cluster.core.lift_table` as a strategy × category grid: colour log2(lift) (white
+    = as often as overall), each cell's lift and count written."""
+    lift = lift_table.pivot(index="strategy", columns="category", values="lift")
+    n = lift_table.pivot(index="strategy", columns="category", values="n").reindex_like(lift)
+    # a zero count has lift 0, log2 −inf: clip to the colour range's end
+    log_lift = np.clip(np.log2(np.maximum(lift.to_numpy(dtype=float), 2.0 ** -3)), -3, 3)
+    text = np.array([[f"{v:.2f}\n({int(k)})" for v, k in zip(rv, rk)]
+                     for rv, rk in zip(lift.to_numpy(), n.to_numpy())])
+    return _heatmap(lift, log_lift, text, "RdBu_r", title, "log2 lift = log2 P(c | s) / P(c)", vmin=-3, vmax=3)
 
 
-def _box(ax, groups: Sequence[str], values: Sequence[np.ndarray]) -> None:
-    keep = [(g, v) for g, v in zip(groups, values) if len(v)]
-    if keep:
-        ax.boxplot([v for _, v in keep], tick_labels=[g for g, _ in keep], showfliers=True)
-
-
-def commitment_by_outcome(frame: pd.DataFrame, mw: Mapping[str, Mapping]) -> plt.Figure:
-    """Figure 24: commitment box plots by outcome, with the Mann–Whitney p-values."""
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    groups = list(OUTCOME_COLOURS)
-    _box(ax, groups, [frame.loc[frame["outcome"] == g, "commitment"].to_numpy() for g in groups])
-    text = "; ".join(f"{k.replace('_gt_', ' > ')}: p = {v['p_value']:.2g}" for k, v in mw.items()
-                     if v["p_value"] is not None)
-    ax.set_ylabel("commitment (−max volatility)")
-    ax.set_title(f"Commitment by outcome (Figure 24)\n{text}", fontsize=9)
-    return fig
-
-
-def commitment_by_strategy(frame: pd.DataFrame, summary: pd.DataFrame) -> plt.Figure:
-    """Figure 25: commitment box plots by strategy."""
-    fig, ax = plt.subplots(figsize=(max(6, 0.6 * len(summary) + 2), 4.5))
-    label = dict(zip(summary["strategy"], summary["label"]))
-    ss = sorted(label)
-    _box(ax, [f"{s}\n{label[s]}" for s in ss], [frame.loc[frame["strategy"] == s, "commitment"].to_numpy() for s in ss])
-    ax.tick_params(axis="x", labelsize=7)
-    ax.set_ylabel("commitment (−max volatility)")
-    ax.set_title("Commitment by strategy (Figure 25)")
-    return fig
-
-
-def gallery_image(track: Mapping[str, np.ndarray], game: GameParams, title: str) -> plt.Figure:
-    """One game's trajectories for the strategy gallery (Appendix)."""
-    fig, ax = plt.subplots(figsize=(4, 4))
-    draw_game(ax, track, game, title)
-    return fig
-
-
-def gallery_name(row: Mapping) -> str:
-    """``outcome_distance_angle_speed_id.png`` (distance in m, angle in rad, speed in m/s)."""
-    return (f"{row['outcome']}_{row['initial_distance']:.0f}_{row['initial_angle']:.2f}_"
-            f"{row['target_speed']:.2f}_{int(row['game_id'])}.png")
+def count_heatmap(crosstab: pd.DataFrame, title: str = "Strategy × label counts") -> plt.Figure:
+    """:func:`~stages.cluster.core.crosstab_counts` as a grid: colour each cell's share of its strategy's
+    labels (rows comparable across strategy sizes), its count written."""
+    counts = crosstab.to_numpy()
+    totals = counts.sum(axis=1, keepdims=True)
+    share = np.divide(counts, totals, out=np.zeros(counts.shape, dtype=float), where=totals > 0)
+    return _heatmap(crosstab, share, counts.astype(str), "Blues", title, "share of the strategy's labels",
+                    vmin=0, vmax=1)

@@ -24,10 +24,11 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from stages import artifacts
-from stages.cluster import figures
-from stages.cluster.analysis import gallery_picks, introspect
+from stages.cluster import figures, pursuit_figures
 from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
+from stages.cluster.core import gallery_picks
+from stages.cluster.pursuit_analysis import OUTCOMES, introspect
 from stages.params import ClusterPursuitParams, GameParams, load_params, to_dict
 from stages.record.activations import activation_schema
 from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
@@ -112,8 +113,9 @@ def write_gallery(picks: dict[int, list[int]], labels: dict[int, str], games: pd
         folder.mkdir(parents=True, exist_ok=True)
         for gid in gids:
             row = {"game_id": gid, **g.loc[gid].to_dict()}
-            fig = figures.gallery_image(tracks[gid], game, f"strategy {s} ({labels[s]}) · game {gid} · {row['outcome']}")
-            artifacts.save_figure(fig, folder / figures.gallery_name(row))
+            fig = pursuit_figures.gallery_image(tracks[gid], game,
+                                                f"strategy {s} ({labels[s]}) · game {gid} · {row['outcome']}")
+            artifacts.save_figure(fig, folder / pursuit_figures.gallery_name(row))
             count += 1
     shutil.rmtree(root, ignore_errors=True)
     tmp.rename(root)
@@ -170,17 +172,23 @@ def main() -> None:
                                  "mean_initial_distance", "mean_target_speed"]], PLOTS / "conditions_by_strategy.csv")
     artifacts.write_csv(s.assign(strategy=s["strategy"].astype(str)), PLOTS / "embedding.csv")
     artifacts.write_csv(frame, PLOTS / "commitment.csv")
-    artifacts.save_figure(figures.umap_by_outcome(s, sep["behaviours"], sep["actions"]), PLOTS / "fig17_umap_by_outcome.png")
-    artifacts.save_figure(figures.elbow(result.elbow), PLOTS / "fig18_elbow.png")
-    artifacts.save_figure(figures.strategy_outcomes(summary), PLOTS / "fig19_strategy_outcomes.png")
-    artifacts.save_figure(figures.umap_by_strategy(s, summary, result.clusterer.cluster_centers_),
+    artifacts.save_figure(pursuit_figures.umap_by_outcome(s, sep["behaviours"], sep["actions"]),
+                          PLOTS / "fig17_umap_by_outcome.png")
+    artifacts.save_figure(figures.elbow(result.elbow, "Elbow analysis (Figure 18)"), PLOTS / "fig18_elbow.png")
+    artifacts.save_figure(figures.strategy_outcomes(summary, OUTCOMES, pursuit_figures.OUTCOME_COLOURS,
+                                                    count_column="games", ylabel="share of games",
+                                                    title="Strategy × outcome (Figure 19)"),
+                          PLOTS / "fig19_strategy_outcomes.png")
+    artifacts.save_figure(pursuit_figures.umap_by_strategy(s, summary, result.clusterer.cluster_centers_),
                           PLOTS / "fig20_umap_by_strategy.png")
-    artifacts.save_figure(figures.umap_by_condition(s, games), PLOTS / "fig21_umap_by_condition.png")
+    artifacts.save_figure(pursuit_figures.umap_by_condition(s, games), PLOTS / "fig21_umap_by_condition.png")
     outcome_of = dict(zip(s["game_id"].astype(int), s["outcome"]))
-    artifacts.save_figure(figures.volatility_curves(result.commitment, outcome_of, params.max_volatility_curves,
-                                                    params.seed), PLOTS / "fig23_volatility.png")
-    artifacts.save_figure(figures.commitment_by_outcome(frame, mw), PLOTS / "fig24_commitment_by_outcome.png")
-    artifacts.save_figure(figures.commitment_by_strategy(frame, summary), PLOTS / "fig25_commitment_by_strategy.png")
+    artifacts.save_figure(pursuit_figures.volatility_curves(result.commitment, outcome_of,
+                                                            params.max_volatility_curves, params.seed),
+                          PLOTS / "fig23_volatility.png")
+    artifacts.save_figure(pursuit_figures.commitment_by_outcome(frame, mw), PLOTS / "fig24_commitment_by_outcome.png")
+    artifacts.save_figure(pursuit_figures.commitment_by_strategy(frame, summary),
+                          PLOTS / "fig25_commitment_by_strategy.png")
 
     t = time.perf_counter()
     picks = gallery_picks(s, params.gallery_per_strategy, params.seed)

@@ -14,6 +14,7 @@ import numpy as np
 import pyarrow as pa
 
 from stages import artifacts
+from stages.record.recording import fixed_list_matrix as topic_matrix  # noqa: F401  (the bank's readers use this name)
 
 _FRAME_KEYS = [
     pa.field("frame_id", pa.int64(), nullable=False),
@@ -71,13 +72,6 @@ class BankVersionError(artifacts.ArtifactError):
 def bank_metadata(encoder_version: str, params: dict) -> dict:
     """What the bank's file metadata records: the encoder fingerprint and the stage params."""
     return {"encoder_version": encoder_version, "params": params}
-
-
-def topic_matrix(table: pa.Table, column: str = "topics") -> np.ndarray:
-    """The (rows, K) float array of a fixed-size-list column."""
-    col = table.column(column).combine_chunks()
-    width = col.type.list_size
-    return col.values.to_numpy(zero_copy_only=False).reshape(-1, width)
 
 
 def read_bank(path: Path, encoder_version: str, n_topics: int, width: int) -> pa.Table:

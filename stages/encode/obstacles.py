@@ -16,14 +16,13 @@ import time
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.parquet as pq
 import torch
 
 from stages import artifacts
 from stages.encode import bank as bank_mod
 from stages.encode import experience, figures
 from stages.params import ENVIRONMENT_PROPERTIES, EncodeObstacleParams, load_params, to_dict
-from stages.record.obstacles import activation_schema
+from stages.record.recording import read_obstacle_recording
 from stages.simulate.frames import FRAMES_SCHEMA
 
 log = logging.getLogger(__name__)
@@ -45,18 +44,6 @@ LIFT_SCHEMA = artifacts.Schema("obstacle_topic_labels", 1, pa.schema([
 ]))
 
 
-def read_recording() -> tuple[pd.DataFrame, np.ndarray]:
-    """The classifier's recording: per-frame metadata and the penultimate activations (float32)."""
-    path = artifacts.artifact_path(ACTIVATIONS)
-    field = pq.read_schema(path).field("activations") if path.exists() else None
-    width = field.type.list_size if field is not None else 4096
-    dtype = "float16" if field is not None and field.type.value_type == pa.float16() else "float32"
-    table = artifacts.read(ACTIVATIONS, activation_schema(width, dtype))
-    acts = bank_mod.topic_matrix(table, "activations").astype(np.float32)
-    meta = table.drop_columns(["activations"]).to_pandas()
-    return meta, acts
-
-
 def r4(x: float) -> float:
     return round(float(x), 4)
 
@@ -67,7 +54,7 @@ def main() -> None:
     torch.set_num_threads(params.threads)
     start = time.perf_counter()
     frames = artifacts.read(FRAMES, FRAMES_SCHEMA, columns=FRAME_COLUMNS)
-    rec, acts = read_recording()
+    rec, acts = read_obstacle_recording(ACTIVATIONS)
     if not np.array_equal(rec["frame_id"].to_numpy(), frames.column("frame_id").to_numpy()):
         raise artifacts.ArtifactError(f"{artifacts.artifact_path(ACTIVATIONS)}: frame ids do not match "
                                       f"{artifacts.artifact_path(FRAMES)} (rerun record_obstacles)")

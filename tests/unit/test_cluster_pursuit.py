@@ -7,11 +7,12 @@ import pyarrow as pa
 import pytest
 
 from stages import artifacts
-from stages.cluster import figures
-from stages.cluster.analysis import OUTCOMES, gallery_picks, introspect
+from stages.cluster import figures, pursuit_figures
 from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
+from stages.cluster.core import gallery_picks
 from stages.cluster.pursuit import ACTIVATIONS_SCHEMA, COMMITMENT_SCHEMA, STRATEGIES_SCHEMA, iter_activations
+from stages.cluster.pursuit_analysis import OUTCOMES, introspect
 from stages.params import ClusterPursuitParams, EmbeddingParams, KChoiceParams
 
 
@@ -85,16 +86,18 @@ def test_introspect_tables_metrics_and_figures(tmp_path):
     outcome_of = dict(zip(s["game_id"], s["outcome"]))
     frame = s.merge(res.commitment[["game_id", "commitment"]], on="game_id")
     sep = m["separability"]
-    for name, fig in {"17": figures.umap_by_outcome(s, sep["behaviours"], sep["actions"]),
-                      "18": figures.elbow(res.elbow), "19": figures.strategy_outcomes(summary),
-                      "20": figures.umap_by_strategy(s, summary, res.clusterer.cluster_centers_),
-                      "21": figures.umap_by_condition(s, games),
-                      "23": figures.volatility_curves(res.commitment, outcome_of, 10, 0),
-                      "24": figures.commitment_by_outcome(frame, m["commitment"]["mann_whitney"]),
-                      "25": figures.commitment_by_strategy(frame, summary)}.items():
+    pf = pursuit_figures
+    for name, fig in {"17": pf.umap_by_outcome(s, sep["behaviours"], sep["actions"]),
+                      "18": figures.elbow(res.elbow),
+                      "19": figures.strategy_outcomes(summary, OUTCOMES, pf.OUTCOME_COLOURS, count_column="games"),
+                      "20": pf.umap_by_strategy(s, summary, res.clusterer.cluster_centers_),
+                      "21": pf.umap_by_condition(s, games),
+                      "23": pf.volatility_curves(res.commitment, outcome_of, 10, 0),
+                      "24": pf.commitment_by_outcome(frame, m["commitment"]["mann_whitney"]),
+                      "25": pf.commitment_by_strategy(frame, summary)}.items():
         assert artifacts.save_figure(fig, tmp_path / f"{name}.png").stat().st_size > 1000
     row = {"outcome": "win", "initial_distance": 532.4, "initial_angle": -1.234, "target_speed": 4.5, "game_id": 17}
-    assert figures.gallery_name(row) == "win_532_-1.23_4.50_17.png"
+    assert pursuit_figures.gallery_name(row) == "win_532_-1.23_4.50_17.png"
 
 
 def test_params_errors_name_the_key():

@@ -16,9 +16,9 @@ import numpy as np
 import pytest
 import yaml
 
-from stages.params import (ClusterPursuitParams, EncodeObstacleParams, ObstacleTrainParams, ObstacleWorldParams,
-                           ParamsError, PursuitScenarioParams, RecordObstacleParams, RecordPursuitParams,
-                           TrainPursuitParams, load_params)
+from stages.params import (ClusterObstacleParams, ClusterPursuitParams, EncodeObstacleParams, ObstacleTrainParams,
+                           ObstacleWorldParams, ParamsError, PredictObstacleParams, PursuitScenarioParams,
+                           RecordObstacleParams, RecordPursuitParams, TrainPursuitParams, load_params)
 
 REPO = Path(__file__).resolve().parents[2]
 SECTIONS = {
@@ -26,6 +26,7 @@ SECTIONS = {
     "train.pursuit": TrainPursuitParams, "train.obstacles": ObstacleTrainParams,
     "record.pursuit": RecordPursuitParams, "record.obstacles": RecordObstacleParams,
     "encode.obstacles": EncodeObstacleParams, "cluster.pursuit": ClusterPursuitParams,
+    "cluster.obstacles": ClusterObstacleParams, "predict.obstacles": PredictObstacleParams,
 }
 N_MUTATIONS = 100
 

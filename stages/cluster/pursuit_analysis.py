@@ -1,6 +1,7 @@
 """The pursuit agent's introspection (Chapter 3) over in-memory data: strategies, their descriptors and
 conditions, commitment statistics and the metrics. Pure: the stage entry (:mod:`stages.cluster.pursuit`)
-reads the recordings and writes what this returns.
+reads the recordings and writes what this returns. The domain-agnostic pieces (the clusterer, outcome
+shares, the gallery draw) are :mod:`stages.cluster.core`'s.
 """
 from __future__ import annotations
 
@@ -14,8 +15,9 @@ import pandas as pd
 
 from stages.cluster.behaviours import Behaviours
 from stages.cluster.commitment import Volatility, compare_groups
-from stages.cluster.descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
-from stages.cluster.embedding import BehaviourEmbedding, separability
+from stages.cluster.core import make_clusterer, make_embedder, outcome_shares
+from stages.cluster.embedding import separability
+from stages.cluster.pursuit_descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
 from stages.cluster.strategies import StrategyClusterer, weighted_outcome_entropy
 from stages.params import ClusterPursuitParams
 
@@ -38,16 +40,6 @@ class Introspection:
     timings: dict = field(default_factory=dict)
 
 
-def make_clusterer(params: ClusterPursuitParams) -> StrategyClusterer:
-    """The unfitted clusterer the params describe."""
-    e, k = params.embedding, params.k
-    return StrategyClusterer(pca_components=e.pca_components, n_neighbors=e.n_neighbors, min_dist=e.min_dist,
-                             n_components=e.n_components, n_epochs=e.n_epochs or None, k_min=k.k_min,
-                             k_max=k.k_max, elbow_tolerance=k.elbow_tolerance,
-                             homogeneity_tolerance=k.homogeneity_tolerance, n_clusters=k.force_k or None,
-                             n_init=k.n_init, max_iter=k.max_iter, random_state=params.seed)
-
-
 def describe_games(tracks: Mapping[int, Mapping[str, np.ndarray]], games: pd.DataFrame,
                    params: ClusterPursuitParams) -> pd.DataFrame:
     """Per game: the trajectory descriptors and the label its own outcome and shape suggest."""
@@ -63,9 +55,10 @@ def summarise_strategies(frame: pd.DataFrame, params: ClusterPursuitParams) -> p
     """Per strategy: games, outcome shares, suggested label (rules on the median descriptors and the
     win share), median descriptors, the conditions (behind / favourable starts, mean initial distance,
     mean target speed) and the median commitment. ``frame`` has one row per game."""
+    shares = outcome_shares(frame["strategy"], frame["outcome"], OUTCOMES).set_index("strategy")
     rows = []
     for s, g in frame.groupby("strategy", sort=True):
-        share = {o: float((g["outcome"] == o).mean()) for o in OUTCOMES}
+        share = {o: float(shares.at[s, f"share_{o}"]) for o in OUTCOMES}
         med = {c: float(g[c].median()) for c in DESCRIPTORS}
         angle = g["initial_angle"].abs()
         rows.append({
@@ -117,13 +110,11 @@ def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
         raise ValueError(f"actions missing for {(act_pos < 0).sum()} games")
 
     t = time.perf_counter()
-    clusterer = make_clusterer(params).fit(behaviours.X, outcome)
+    clusterer = make_clusterer(params.embedding, params.k, params.seed).fit(behaviours.X, outcome)
     timings["umap_and_k_sweep_s"] = time.perf_counter() - t
     timings.update(clusterer.timings_)
     t = time.perf_counter()
-    e = params.embedding
-    act_embedder = BehaviourEmbedding(min(e.pca_components, actions.X.shape[1]), e.n_neighbors, e.min_dist,
-                                      e.n_components, e.n_epochs or None, params.seed).fit(actions.X[act_pos])
+    act_embedder = make_embedder(params.embedding, params.seed, actions.X.shape[1]).fit(actions.X[act_pos])
     timings["umap_actions_s"] = time.perf_counter() - t
     E, A = clusterer.embedding_, act_embedder.embedding_
 
@@ -184,14 +175,3 @@ def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
     log.info("k = %d; k-NN outcome accuracy: behaviours %s, actions %s; %d strategies with ≥ 95 %% wins",
              clusterer.n_clusters_, sep_b["knn_accuracy"], sep_a["knn_accuracy"], len(pure))
     return Introspection(clusterer, strategies, summary, elbow, desc, com, metrics, timings)
-
-
-def gallery_picks(strategies: pd.DataFrame, per_strategy: int, seed: int) -> dict[int, list[int]]:
-    """Up to ``per_strategy`` game ids per strategy, drawn with ``seed`` (sorted)."""
-    rng = np.random.default_rng(seed)
-    picks = {}
-    for s, g in strategies.groupby("strategy", sort=True):
-        ids = g["game_id"].to_numpy()
-        n = min(per_strategy, ids.size)
-        picks[int(s)] = sorted(int(i) for i in rng.choice(ids, n, replace=False)) if n else []
-    return picks

@@ -1,0 +1,129 @@
+"""How well the competency predictions work: strategy accuracy and confusions, failure detection
+compared across scores, the analyzer's threshold and the triage experiment. Pure functions of
+arrays; the stage supplies the frames.
+"""
+from __future__ import annotations
+
+import numpy as np
+from sklearn.metrics import confusion_matrix, roc_auc_score
+
+from stages.predict import risk
+
+
+def r4(x) -> float | None:
+    return None if x is None or not np.isfinite(x) else round(float(x), 4)
+
+
+# ---------------------------------------------------------------------------------- strategies
+def per_class_auc(y_true: np.ndarray, proba: np.ndarray, classes) -> dict[str, float | None]:
+    """One-vs-rest ROC AUC of each class (None where the class is absent or alone)."""
+    out = {}
+    for j, c in enumerate(classes):
+        pos = np.asarray(y_true) == c
+        out[f"s{int(c):02d}"] = r4(roc_auc_score(pos, proba[:, j])) if 0 < pos.sum() < len(pos) else None
+    return out
+
+
+def merge_confusable(confusion: np.ndarray, groups: int) -> np.ndarray:
+    """Greedy merge of the two groups most confused with each other (off-diagonal counts both ways,
+    as a share of the pair's rows) until ``groups`` remain. Returns each class's group id (0…groups−1,
+    numbered by their smallest class)."""
+    c = np.asarray(confusion, dtype=np.float64)
+    n = c.shape[0]
+    group = np.arange(n)
+    while len(np.unique(group)) > max(1, groups):
+        ids = np.unique(group)
+        best, pair = -1.0, None
+        for a in range(len(ids)):
+            for b in range(a + 1, len(ids)):
+                ia, ib = group == ids[a], group == ids[b]
+                mixed = c[np.ix_(ia, ib)].sum() + c[np.ix_(ib, ia)].sum()
+                share = mixed / max(1.0, c[ia].sum() + c[ib].sum())
+                if share > best:
+                    best, pair = share, (ids[a], ids[b])
+        group[group == pair[1]] = pair[0]
+    _, relabelled = np.unique(group, return_inverse=True)
+    return relabelled
+
+
+def strategy_report(y_true: np.ndarray, y_pred: np.ndarray, proba: np.ndarray, classes,
+                    merge_map: np.ndarray | None = None) -> dict:
+    """Accuracy, chance (the majority class share), per-class AUC, and the accuracy after merging."""
+    y_true, y_pred = np.asarray(y_true), np.asarray(y_pred)
+    if len(y_true) == 0:
+        return {"frames": 0}
+    _, counts = np.unique(y_true, return_counts=True)
+    out = {"frames": int(len(y_true)), "accuracy": r4((y_true == y_pred).mean()),
+           "majority_share": r4(counts.max() / len(y_true)), "auc": per_class_auc(y_true, proba, classes)}
+    if merge_map is not None:
+        pos = {c: i for i, c in enumerate(classes)}
+        gt = merge_map[[pos[c] for c in y_true]]
+        gp = merge_map[[pos[c] for c in y_pred]]
+        out["merged_accuracy"] = r4((gt == gp).mean())
+    return out
+
+
+def confusion(y_true, y_pred, classes) -> np.ndarray:
+    return confusion_matrix(y_true, y_pred, labels=list(classes))
+
+
+# ------------------------------------------------------------------------- failure detection
+def failure_scores(correct: np.ndarray, scores: dict[str, np.ndarray], probabilities: set[str],
+                   n_bins: int = 15) -> dict[str, dict]:
+    """Per score (higher = more likely correct): failure AUROC, AURC, excess AURC and, for scores
+    that are probabilities of being correct, ECE. Every score on the same frames."""
+    correct = np.asarray(correct, bool)
+    out = {}
+    for name, s in scores.items():
+        s = np.asarray(s, np.float64)
+        if s.shape != correct.shape:
+            raise ValueError(f"score {name!r} has {s.shape} values for {correct.shape} frames")
+        out[name] = {"auroc": r4(risk.failure_auroc(correct, s)), "aurc": r4(risk.aurc(correct, s)),
+                     "excess_aurc": r4(risk.excess_aurc(correct, s)),
+                     "ece": r4(risk.expected_calibration_error(correct, np.clip(s, 0, 1), n_bins))
+                     if name in probabilities else None}
+    out["_frames"] = {"n": int(len(correct)), "errors": int((~correct).sum())}
+    return out
+
+
+# -------------------------------------------------------------------------------- the analyzer
+def choose_min_expected(expected: np.ndarray, correct: np.ndarray, familiar: np.ndarray, target: float) -> float:
+    """The lowest expected-accuracy threshold at which the familiar frames passed (expected ≥ it) are
+    correct at least ``target`` of the time; the strictest candidate if none reaches it."""
+    familiar = np.asarray(familiar, bool)
+    e = np.asarray(expected, np.float64)[familiar]
+    c = np.asarray(correct, bool)[familiar]
+    if e.size == 0:
+        return 1.0
+    cands = np.unique(e)
+    for t in cands:                                   # ascending: the first that works passes the most
+        keep = e >= t
+        if keep.any() and c[keep].mean() >= target:
+            return float(t)
+    return float(cands[-1])
+
+
+def triage(correct: np.ndarray, unfamiliar: np.ndarray, low_expected: np.ndarray, msp: np.ndarray,
+           in_distribution: np.ndarray) -> dict:
+    """The text's 1,000-image scenario on one mixed set: flagged unfamiliar, flagged for low expected
+    performance (among the familiar), passed; the classifier's accuracy on passed frames vs all; the
+    share of its errors caught; and an MSP threshold passing the same number of frames."""
+    correct = np.asarray(correct, bool)
+    unfamiliar = np.asarray(unfamiliar, bool)
+    low = np.asarray(low_expected, bool) & ~unfamiliar
+    passed = ~unfamiliar & ~low
+    n, errors = len(correct), int((~correct).sum())
+    k = int(passed.sum())
+    order = np.argsort(-np.asarray(msp, np.float64), kind="stable")
+    msp_pass = np.zeros(n, bool)
+    msp_pass[order[:k]] = True
+    ind = np.asarray(in_distribution, bool)
+
+    def side(p: np.ndarray) -> dict:
+        return {"passed": int(p.sum()), "passed_accuracy": r4(correct[p].mean()) if p.any() else None,
+                "errors_caught_share": r4((~correct & ~p).sum() / errors) if errors else None,
+                "in_distribution_passed_share": r4(p[ind].mean()) if ind.any() else None}
+
+    return {"frames": n, "errors": errors, "accuracy_all": r4(correct.mean()),
+            "flagged_unfamiliar": int(unfamiliar.sum()), "flagged_low_expected": int(low.sum()),
+            "competency": side(passed), "msp_equal_coverage": side(msp_pass)}

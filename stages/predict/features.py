@@ -1,0 +1,63 @@
+"""The predictors' inputs, built the same way offline (the stage) and online (the service).
+
+Strategy predictor: the frame's topic distribution. Performance predictor: topics + the
+classifier's p(blocked) (the text); the similarity variant adds the memory bank's answer —
+log(1 + similar count), the historical accuracy among the similar experiences (the bank's
+overall accuracy where nothing is similar) and whether anything was similar.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+FEATURE_SETS = ("topics", "topics_p_blocked", "topics_p_blocked_similarity")
+SIMILARITY_FEATURES = ["log1p_similar_count", "historical_accuracy", "has_similar"]
+
+
+def topic_names(n_topics: int) -> list[str]:
+    return [f"topic_{k:02d}" for k in range(n_topics)]
+
+
+def feature_names(feature_set: str, n_topics: int) -> list[str]:
+    if feature_set not in FEATURE_SETS:
+        raise ValueError(f"feature set must be one of {', '.join(FEATURE_SETS)}, got {feature_set!r}")
+    names = topic_names(n_topics)
+    if feature_set != "topics":
+        names.append("p_blocked")
+    if feature_set == "topics_p_blocked_similarity":
+        names += SIMILARITY_FEATURES
+    return names
+
+
+def build(feature_set: str, topics: np.ndarray, p_blocked=None, similar_count=None, historical_accuracy=None,
+          prior_accuracy: float | None = None, n_topics: int | None = None) -> np.ndarray:
+    """The (n, features) matrix of ``feature_set``; ``n_topics`` (if given) must match the topics' width.
+
+    ``prior_accuracy`` fills the historical accuracy of frames with no similar experience.
+    """
+    topics = np.atleast_2d(np.asarray(topics, dtype=np.float64))
+    if n_topics is not None and topics.shape[1] != n_topics:
+        raise ValueError(f"topic vector of length {topics.shape[1]}: the predictors were fitted on "
+                         f"{n_topics} topics (another encoder version?)")
+    if not np.isfinite(topics).all():
+        raise ValueError("topic vector has NaN or infinite weights")
+    cols = [topics]
+    if feature_set in ("topics_p_blocked", "topics_p_blocked_similarity"):
+        if p_blocked is None:
+            raise ValueError(f"feature set {feature_set!r} needs p_blocked")
+        p = np.asarray(p_blocked, dtype=np.float64).reshape(-1, 1)
+        if p.shape[0] != topics.shape[0] or not ((p >= 0) & (p <= 1)).all():
+            raise ValueError(f"p_blocked must be {topics.shape[0]} probabilities in [0, 1]")
+        cols.append(p)
+    if feature_set == "topics_p_blocked_similarity":
+        if similar_count is None or prior_accuracy is None:
+            raise ValueError("the similarity features need similar_count and prior_accuracy")
+        count = np.asarray(similar_count, dtype=np.float64).reshape(-1)
+        hist = (np.full(count.shape, np.nan) if historical_accuracy is None
+                else np.asarray(historical_accuracy, dtype=np.float64).reshape(-1))
+        if count.shape[0] != topics.shape[0] or hist.shape != count.shape or (count < 0).any():
+            raise ValueError(f"similar_count / historical_accuracy must be {topics.shape[0]} values, counts ≥ 0")
+        has = (count > 0) & np.isfinite(hist)
+        cols += [np.log1p(count)[:, None], np.where(has, hist, prior_accuracy)[:, None], has[:, None].astype(float)]
+    elif feature_set not in FEATURE_SETS:
+        raise ValueError(f"feature set must be one of {', '.join(FEATURE_SETS)}, got {feature_set!r}")
+    return np.hstack(cols)

@@ -1,0 +1,261 @@
+"""The competency predictors' models: a torch MLP (the text's Figure 49) and a gradient-boosted tree
+model (scikit-learn's HistGradientBoostingClassifier), behind one small interface, with their
+calibration maps and a persistence format that refuses files of another schema.
+
+Domain-agnostic: a feature matrix and class labels in, class probabilities out.
+Persistence: the tree model in scikit-learn's own format (joblib), the MLP as a torch state dict
+(loaded with ``weights_only=True``); beside each, its header (schema, kind, feature names, classes,
+calibration) as JSON, checked on load.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+import joblib
+import numpy as np
+import torch
+from sklearn.base import BaseEstimator, ClassifierMixin
+from sklearn.ensemble import HistGradientBoostingClassifier
+from sklearn.isotonic import IsotonicRegression
+from sklearn.linear_model import LogisticRegression
+from sklearn.utils.validation import check_is_fitted
+
+from stages import artifacts
+from stages.params import MLPParams, TreeModelParams
+
+PREDICTOR_SCHEMA = "caml.competency_predictor"
+PREDICTOR_VERSION = 1
+
+
+class Standardize(torch.nn.Module):
+    """(x − mean) / std as a layer, so explainers and callers feed raw features."""
+
+    def __init__(self, mean: torch.Tensor, std: torch.Tensor):
+        super().__init__()
+        self.register_buffer("mean", mean)
+        self.register_buffer("std", std)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return (x - self.mean) / self.std
+
+
+def build_mlp(n_in: int, n_out: int, hidden: Sequence[int], dropout: float,
+              mean: np.ndarray | None = None, std: np.ndarray | None = None) -> torch.nn.Sequential:
+    """Standardize → [Linear → ReLU → Dropout] per hidden width → Linear (logits)."""
+    mean_t = torch.zeros(n_in) if mean is None else torch.as_tensor(mean, dtype=torch.float32)
+    std_t = torch.ones(n_in) if std is None else torch.as_tensor(std, dtype=torch.float32)
+    layers: list[torch.nn.Module] = [Standardize(mean_t, std_t)]
+    width = n_in
+    for h in hidden:
+        layers += [torch.nn.Linear(width, h), torch.nn.ReLU(), torch.nn.Dropout(dropout)]
+        width = h
+    layers.append(torch.nn.Linear(width, n_out))
+    return torch.nn.Sequential(*layers)
+
+
+class TorchMLPClassifier(ClassifierMixin, BaseEstimator):
+    """A scikit-learn-style classifier around :func:`build_mlp`, trained with Adam on cross-entropy.
+
+    Deterministic for a seed: the initialisation and dropout draw from a seeded fork of torch's
+    generator, the shuffles from a local ``torch.Generator``.
+    """
+
+    def __init__(self, hidden: Sequence[int] = (128, 64), epochs: int = 60, lr: float = 1e-3,
+                 batch_size: int = 256, weight_decay: float = 1e-4, dropout: float = 0.1, seed: int = 0):
+        self.hidden = hidden
+        self.epochs = epochs
+        self.lr = lr
+        self.batch_size = batch_size
+        self.weight_decay = weight_decay
+        self.dropout = dropout
+        self.seed = seed
+
+    def fit(self, X, y):
+        X = np.asarray(X, dtype=np.float32)
+        y = np.asarray(y)
+        self.classes_, target = np.unique(y, return_inverse=True)
+        self.n_features_in_ = X.shape[1]
+        std = X.std(axis=0)
+        gen = torch.Generator().manual_seed(self.seed)
+        # The initialisation and dropout masks draw from torch's global generator: seed it inside a
+        # fork so a fit is reproducible and leaves the caller's random state alone.
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(self.seed)
+            self.module_ = build_mlp(X.shape[1], len(self.classes_), self.hidden, self.dropout,
+                                     X.mean(axis=0), np.where(std > 1e-8, std, 1.0))
+            opt = torch.optim.Adam(self.module_.parameters(), lr=self.lr, weight_decay=self.weight_decay)
+            xt, yt = torch.from_numpy(X), torch.from_numpy(target.astype(np.int64))
+            loss_fn = torch.nn.CrossEntropyLoss()
+            self.module_.train()
+            for _ in range(self.epochs):
+                order = torch.randperm(len(xt), generator=gen)
+                for lo in range(0, len(xt), self.batch_size):
+                    b = order[lo:lo + self.batch_size]
+                    opt.zero_grad()
+                    loss_fn(self.module_(xt[b]), yt[b]).backward()
+                    opt.step()
+        self.module_.eval()
+        return self
+
+    def predict_proba(self, X) -> np.ndarray:
+        check_is_fitted(self, "module_")
+        X = np.asarray(X, dtype=np.float32)
+        if X.ndim != 2 or X.shape[1] != self.n_features_in_:
+            raise ValueError(f"X has shape {X.shape}; the MLP was fitted on {self.n_features_in_} features")
+        with torch.no_grad():
+            return torch.softmax(self.module_(torch.from_numpy(X)), dim=1).numpy().astype(np.float64)
+
+    def predict(self, X) -> np.ndarray:
+        return self.classes_[np.argmax(self.predict_proba(X), axis=1)]
+
+    def state(self) -> dict:
+        """Everything needed to rebuild the fitted model: tensors and plain values only."""
+        check_is_fitted(self, "module_")
+        return {"config": {"hidden": list(self.hidden), "epochs": self.epochs, "lr": self.lr,
+                           "batch_size": self.batch_size, "weight_decay": self.weight_decay,
+                           "dropout": self.dropout, "seed": self.seed, "n_features_in": int(self.n_features_in_),
+                           "n_classes": int(len(self.classes_))},
+                "state_dict": self.module_.state_dict()}
+
+    @classmethod
+    def from_state(cls, state: dict, classes: np.ndarray) -> "TorchMLPClassifier":
+        c = dict(state["config"])
+        n_in, n_out = c.pop("n_features_in"), c.pop("n_classes")
+        m = cls(**{**c, "hidden": tuple(c["hidden"])})
+        m.module_ = build_mlp(n_in, n_out, m.hidden, m.dropout)
+        m.module_.load_state_dict(state["state_dict"])
+        m.module_.eval()
+        m.classes_, m.n_features_in_ = np.asarray(classes), n_in
+        return m
+
+
+def make_model(kind: str, tree: TreeModelParams, mlp: MLPParams, seed: int):
+    """The unfitted model of ``kind`` ("hgb" or "mlp") the params describe."""
+    if kind == "hgb":
+        return HistGradientBoostingClassifier(max_iter=tree.max_iter, learning_rate=tree.learning_rate,
+                                              max_depth=tree.max_depth, max_leaf_nodes=tree.max_leaf_nodes,
+                                              l2_regularization=tree.l2_regularization,
+                                              early_stopping=tree.early_stopping, random_state=seed)
+    if kind == "mlp":
+        return TorchMLPClassifier(_widths(mlp.hidden), mlp.epochs, mlp.lr, mlp.batch_size, mlp.weight_decay,
+                                  mlp.dropout, seed)
+    raise ValueError(f"model kind must be 'hgb' or 'mlp', got {kind!r}")
+
+
+def _widths(hidden: Sequence[int]) -> tuple[int, ...]:
+    return tuple(int(h) for h in hidden)
+
+
+@dataclass
+class Calibration:
+    """A monotone map from the model's P(class 1) to a calibrated probability, as plain numbers:
+    isotonic = piecewise-linear knots (clipped outside), sigmoid (Platt) = a, b of 1/(1+exp(−(a·s+b)))."""
+
+    method: str = "none"
+    knots_x: list[float] = field(default_factory=list)
+    knots_y: list[float] = field(default_factory=list)
+    a: float = 1.0
+    b: float = 0.0
+
+    @classmethod
+    def fit(cls, method: str, score: np.ndarray, outcome: np.ndarray) -> "Calibration":
+        score, outcome = np.asarray(score, float), np.asarray(outcome, float)
+        if method == "isotonic":
+            iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(score, outcome)
+            return cls("isotonic", iso.X_thresholds_.tolist(), iso.y_thresholds_.tolist())
+        if method == "sigmoid":
+            lr = LogisticRegression(C=1e6).fit(score[:, None], outcome.astype(int))
+            return cls("sigmoid", a=float(lr.coef_[0, 0]), b=float(lr.intercept_[0]))
+        raise ValueError(f"calibration must be 'isotonic' or 'sigmoid', got {method!r}")
+
+    def __call__(self, score) -> np.ndarray:
+        score = np.asarray(score, float)
+        if self.method == "isotonic":
+            return np.interp(score, self.knots_x, self.knots_y)
+        if self.method == "sigmoid":
+            return 1.0 / (1.0 + np.exp(-(self.a * score + self.b)))
+        return score
+
+
+@dataclass
+class Predictor:
+    """A fitted model with its feature names, classes and (binary) calibration."""
+
+    kind: str
+    model: object
+    feature_names: list[str]
+    classes: list
+    calibration: Calibration = field(default_factory=Calibration)
+    info: dict = field(default_factory=dict)   # e.g. the encoder version the features came from
+
+    def check(self, X: np.ndarray) -> np.ndarray:
+        X = np.asarray(X, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != len(self.feature_names):
+            raise ValueError(f"feature matrix of shape {X.shape}: this predictor takes {len(self.feature_names)} "
+                             f"features ({', '.join(self.feature_names[:3])}, …)")
+        return X
+
+    def proba(self, X) -> np.ndarray:
+        """Uncalibrated class probabilities (n, classes)."""
+        return np.asarray(self.model.predict_proba(self.check(X)), dtype=np.float64)
+
+    def calibrated(self, X) -> np.ndarray:
+        """Calibrated P(classes[1]) of a binary predictor."""
+        return self.calibration(self.proba(X)[:, 1])
+
+    def predict(self, X) -> np.ndarray:
+        return np.asarray(self.classes)[np.argmax(self.proba(X), axis=1)]
+
+    def save(self, path: Path) -> Path:
+        """``path`` (.joblib or .pt by kind) and ``path``.json, both written atomically."""
+        path = Path(path)
+        header = {"schema": PREDICTOR_SCHEMA, "version": PREDICTOR_VERSION, "kind": self.kind,
+                  "feature_names": list(self.feature_names), "classes": [_plain(c) for c in self.classes],
+                  "calibration": vars(self.calibration), "info": self.info, "model_file": path.name}
+        if self.kind == "mlp":
+            with artifacts.atomic_path(path, suffix=".pt") as tmp:
+                torch.save(self.model.state(), tmp)
+        else:
+            with artifacts.atomic_path(path, suffix=".joblib") as tmp:
+                joblib.dump(self.model, tmp)
+        artifacts.write_json(header, header_path(path))
+        return path
+
+    @classmethod
+    def load(cls, path: Path) -> "Predictor":
+        path = Path(path)
+        hp = header_path(path)
+        header = read_versioned_json(hp, PREDICTOR_SCHEMA, PREDICTOR_VERSION, "predictor header")
+        classes = np.asarray(header["classes"])
+        if header["kind"] == "mlp":
+            model = TorchMLPClassifier.from_state(torch.load(path, weights_only=True), classes)
+        else:
+            model = joblib.load(path)
+        return cls(header["kind"], model, header["feature_names"], list(header["classes"]),
+                   Calibration(**header["calibration"]), header.get("info", {}))
+
+
+def read_versioned_json(path: Path, schema: str, version: int, what: str) -> dict:
+    """A JSON document that names its schema and version; anything else is an ArtifactError naming ``path``."""
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except FileNotFoundError:
+        raise artifacts.ArtifactError(f"{path}: {what} not found (run dvc repro predict_obstacles)") from None
+    except json.JSONDecodeError as exc:
+        raise artifacts.ArtifactError(f"{path}: not a {what} ({exc})") from None
+    if not isinstance(doc, dict) or doc.get("schema") != schema or doc.get("version") != version:
+        found = (doc.get("schema"), doc.get("version")) if isinstance(doc, dict) else (None, None)
+        raise artifacts.ArtifactError(f"{path}: expected {schema} v{version}, found {found[0]!r} v{found[1]!r}")
+    return doc
+
+
+def header_path(path: Path) -> Path:
+    return Path(path).with_name(Path(path).name + ".json")
+
+
+def _plain(v):
+    return v.item() if isinstance(v, np.generic) else v

@@ -1,0 +1,434 @@
+"""Stage predict_obstacles: the competency predictors, their conditions, the analyzer and the triage.
+
+From a frame's topics predict how (strategy) and how well (performance) the classifier will do, say
+why (SHAP conditions) and decide whether a human should take over (Chapter 4 §5–7).
+
+Frames and their roles — nothing is chosen or calibrated on a frame that reports:
+- fit (the classifier's own training paths): fits every predictor and baseline;
+- val, split by path: ``calibrate`` chooses the model kinds, fits the calibration map and the
+  analyzer's threshold; ``holdout`` only reports (in-distribution);
+- test world and faults: only report.
+
+Reads data/encode/{obstacle_topics, obstacle_familiarity, obstacle_topic_labels}.parquet,
+data/record/obstacle_activations.parquet, data/cluster/obstacle_strategies.parquet,
+data/cluster/obstacle_clusterer.joblib, data/cluster/obstacle_memory_bank.parquet and params.yaml
+predict.obstacles. Writes data/predict/obstacle_assessments.parquet (per frame: predictions,
+scores, decision, statements), data/predict/obstacle_shap.parquet, data/predict/obstacle_models/
+(the fitted predictors and the competency-model manifest the online service loads),
+metrics/predict_obstacles.json and plots/predict_obstacles/.
+"""
+from __future__ import annotations
+
+import logging
+import time
+from pathlib import Path
+
+import joblib
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+from sklearn.decomposition import PCA
+from threadpoolctl import threadpool_limits
+
+from stages import artifacts
+from stages.cluster.obstacles import STRATEGIES, STRATEGIES_SCHEMA
+from stages.cluster.obstacles import CLUSTERER as CLUSTERER_PATH
+from stages.cluster.strategies import _as_series
+from stages.encode import bank as bank_mod
+from stages.encode.bank import FAMILIARITY_SCHEMA
+from stages.encode.interpreter import TopicExpression, topic_names
+from stages.predict import evaluation as ev
+from stages.predict import features as feat
+from stages.predict import figures, risk
+from stages.predict.assess import CompetencyModel, FrameEvidence, Thresholds, assess_batch
+from stages.predict.confidnet import ConfidNet, true_class_probability
+from stages.predict.models import Calibration, Predictor, make_model
+from stages.predict.trust import TrustScore
+from stages.params import PredictObstacleParams, load_params, to_dict
+from stages.record.recording import read_obstacle_recording
+
+log = logging.getLogger(__name__)
+OUT = artifacts.DATA_DIR / "predict"
+MODELS = OUT / "obstacle_models"
+PLOTS = artifacts.PLOTS_DIR / "predict_obstacles"
+TOPICS = "encode/obstacle_topics"
+FAMILIARITY = "encode/obstacle_familiarity"
+TOPIC_LABELS = "encode/obstacle_topic_labels"
+BANK = "cluster/obstacle_memory_bank"
+ASSESSMENTS = "predict/obstacle_assessments"
+SHAP_VALUES = "predict/obstacle_shap"
+KINDS = ("hgb", "mlp")
+EVAL_SETS = ("holdout", "test", "fault")
+LIFT_SCHEMA_NAME = "obstacle_topic_labels"
+
+
+def assessments_schema() -> artifacts.Schema:
+    return artifacts.Schema("obstacle_assessments", 1, pa.schema([
+        pa.field("frame_id", pa.int64(), nullable=False),
+        pa.field("role", pa.string(), nullable=False),        # fit / calibrate / holdout / test / fault
+        pa.field("property", pa.string(), nullable=False),
+        pa.field("correct", pa.bool_(), nullable=False),
+        pa.field("strategy", pa.int32(), nullable=False),     # the clusterer's (the truth to predict)
+        pa.field("predicted_strategy", pa.int32(), nullable=False),
+        pa.field("strategy_probability", pa.float32(), nullable=False),
+        pa.field("expected_accuracy", pa.float32(), nullable=False),
+        pa.field("expected_accuracy_similarity", pa.float32(), nullable=False),
+        pa.field("msp", pa.float32(), nullable=False),
+        pa.field("trust_score", pa.float32(), nullable=False),
+        pa.field("confidnet", pa.float32(), nullable=False),
+        pa.field("knn", pa.float32(), nullable=False),
+        pa.field("similar_count", pa.int64(), nullable=False),
+        pa.field("familiar", pa.bool_(), nullable=False),
+        pa.field("decision", pa.string(), nullable=False),
+        pa.field("reasons", pa.list_(pa.string()), nullable=False),
+        pa.field("statements", pa.list_(pa.string()), nullable=False),
+    ]))
+
+
+def shap_schema(n_perf: int, n_topics: int) -> artifacts.Schema:
+    return artifacts.Schema("obstacle_shap", 1, pa.schema([
+        pa.field("frame_id", pa.int64(), nullable=False),
+        pa.field("performance", pa.list_(pa.float32(), n_perf), nullable=False),
+        pa.field("strategy", pa.list_(pa.float32(), n_topics), nullable=False),   # of the predicted strategy
+    ]))
+
+
+def roles(split: np.ndarray, path: np.ndarray, fraction: float, seed: int) -> np.ndarray:
+    """Each frame's role: val paths split into calibrate / holdout by a seeded draw of paths."""
+    role = np.asarray(split, dtype=object).copy()
+    val = role == "val"
+    paths = np.unique(path[val])
+    if len(paths) < 2:
+        raise ValueError(f"predict_obstacles: {len(paths)} held-out train-world paths; need ≥ 2 to calibrate "
+                         "and report on different paths")
+    n_cal = min(len(paths) - 1, max(1, int(round(fraction * len(paths)))))
+    cal = np.random.default_rng(seed).choice(paths, n_cal, replace=False)
+    role[val & np.isin(path, cal)] = "calibrate"
+    role[val & ~np.isin(path, cal)] = "holdout"
+    return role
+
+
+def load_inputs() -> pd.DataFrame:
+    """One row per frame: recording, topics, familiarity and strategy, joined and checked by frame id."""
+    meta, acts = read_obstacle_recording()
+    tp = artifacts.artifact_path(TOPICS)
+    sch = pq.read_schema(tp)
+    topics = artifacts.read(TOPICS, bank_mod.topics_schema(sch.field("topics").type.list_size,
+                                                            sch.field("layout").type.list_size),
+                            columns=["frame_id", "topics"])
+    fam = artifacts.read(FAMILIARITY, FAMILIARITY_SCHEMA).to_pandas()
+    strat = artifacts.read(STRATEGIES, STRATEGIES_SCHEMA, columns=["frame_id", "strategy", "strategy_label",
+                                                                   "x", "y"]).to_pandas()
+    ids = meta["frame_id"].to_numpy()
+    for name, other in ((TOPICS, topics.column("frame_id").to_numpy()), (FAMILIARITY, fam["frame_id"].to_numpy()),
+                        (STRATEGIES, strat["frame_id"].to_numpy())):
+        if not np.array_equal(ids, other):
+            raise artifacts.ArtifactError(f"{artifacts.artifact_path(name)}: frame ids do not match the recording "
+                                          "(rerun the stages upstream: dvc repro)")
+    frame = pd.concat([meta.reset_index(drop=True), fam.drop(columns="frame_id"),
+                       strat.drop(columns="frame_id")], axis=1)
+    frame.attrs["topics"] = bank_mod.topic_matrix(topics).astype(np.float64)
+    frame.attrs["acts"] = acts
+    return frame
+
+
+def fit_kinds(kind: str, X: np.ndarray, y: np.ndarray, tree, mlp, seed: int) -> dict[str, object]:
+    """The candidate models fitted on the fit frames: both kinds for "auto", else the one asked."""
+    return {k: make_model(k, tree, mlp, seed).fit(X, y) for k in (KINDS if kind == "auto" else (kind,))}
+
+
+def strategy_sensitivity(clusterer, frame: pd.DataFrame, topics: np.ndarray, role: np.ndarray,
+                         params: PredictObstacleParams) -> list[dict]:
+    """Strategy-predictor accuracy (the tree model, holdout) when k-means on the same 2-D embedding
+    uses another k; the majority share is its chance level."""
+    emb = frame[["x", "y"]].to_numpy(np.float64)
+    if clusterer.embedding_.shape[1] != 2:
+        return []
+    fitted = clusterer.embedding_
+    rows = []
+    p = params.strategy
+    for k in p.sensitivity_k:
+        km = clusterer._kmeans(int(k)).fit(_as_series(fitted))
+        labels = np.asarray(km.predict(_as_series(emb)), np.int64)
+        fit, hold = role == "fit", role == "holdout"
+        m = make_model("hgb", p.tree, p.mlp, params.seed).fit(topics[fit], labels[fit])
+        pred = m.predict(topics[hold])
+        rows.append({"k": int(k), "holdout_accuracy": ev.r4((pred == labels[hold]).mean()),
+                     "majority_share": ev.r4(np.bincount(labels[hold]).max() / hold.sum())})
+    return rows
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    params = load_params(PredictObstacleParams, "predict.obstacles")
+    torch.set_num_threads(params.threads)
+    # torch and scikit-learn each ship an OpenMP runtime; capping both keeps a tree fit after a torch
+    # fit from slowing down tenfold (measured) on a 2-core machine.
+    threadpool_limits(params.threads)
+    start = time.perf_counter()
+    timings: dict[str, float] = {}
+    frame = load_inputs()
+    topics, acts = frame.attrs["topics"], frame.attrs["acts"]
+    n_topics = topics.shape[1]
+    role = roles(frame["split"].to_numpy(), frame["path"].to_numpy(), params.calibrate_fraction, params.seed)
+    correct = frame["correct"].to_numpy(bool)
+    p_blocked = frame["p_blocked"].to_numpy(np.float64)
+    strategy = frame["strategy"].to_numpy(np.int64)
+    fit, cal = role == "fit", role == "calibrate"
+    bank_path = artifacts.artifact_path(BANK)
+    encoder_version = (artifacts.read_params(bank_path) or {}).get("encoder_version")
+    bank_strat = pq.read_table(bank_path, columns=["strategy"]).column("strategy").to_numpy()
+    if np.isnan(bank_strat.astype(float)).any():
+        raise artifacts.ArtifactError(f"{bank_path}: memory bank has experiences without a strategy "
+                                      "(rerun cluster_obstacles)")
+    names_by_id = dict(zip(frame["strategy"].astype(int), frame["strategy_label"]))
+    prior_accuracy = float(correct[fit].mean())
+
+    # ---- strategy predictor: topics → strategy ------------------------------------------------
+    sp = params.strategy
+    t = time.perf_counter()
+    cands = fit_kinds(sp.model, topics[fit], strategy[fit], sp.tree, sp.mlp, params.seed)
+    cal_acc = {k: float((m.predict(topics[cal]) == strategy[cal]).mean()) for k, m in cands.items()}
+    s_kind = max(cal_acc, key=lambda k: (cal_acc[k], k == "hgb"))
+    classes = sorted(int(c) for c in np.unique(strategy[fit]))
+    s_pred = Predictor(s_kind, cands[s_kind], feat.feature_names("topics", n_topics), classes,
+                       info={"encoder_version": encoder_version})
+    timings["strategy_fit_s"] = time.perf_counter() - t
+    log.info("strategy predictor: calibrate accuracy %s → %s (%.1f s)", cal_acc, s_kind, timings["strategy_fit_s"])
+    s_proba = s_pred.proba(topics)
+    s_hat = np.asarray(classes)[np.argmax(s_proba, axis=1)]
+    merge_map = ev.merge_confusable(ev.confusion(strategy[cal], s_hat[cal], classes), sp.merge_groups)
+    strat_metrics = {"model": s_kind, "calibrate_accuracy": {k: ev.r4(v) for k, v in cal_acc.items()},
+                     "k": len(classes), "merge_groups": sp.merge_groups,
+                     "merge_map": {f"s{c:02d}": int(g) for c, g in zip(classes, merge_map)}}
+    for name in EVAL_SETS:
+        m = role == name
+        strat_metrics[name] = ev.strategy_report(strategy[m], s_hat[m], s_proba[m], classes, merge_map)
+    for k, model in cands.items():
+        hold = role == "holdout"
+        strat_metrics.setdefault("holdout_accuracy_by_model", {})[k] = ev.r4((model.predict(topics[hold]) ==
+                                                                              strategy[hold]).mean())
+    t = time.perf_counter()
+    clusterer = joblib.load(CLUSTERER_PATH)
+    strat_metrics["sensitivity_k"] = strategy_sensitivity(clusterer, frame, topics, role, params)
+    timings["strategy_sensitivity_s"] = time.perf_counter() - t
+    log.info("sensitivity to k: %s", strat_metrics["sensitivity_k"])
+
+    # ---- performance predictor: topics + p(blocked) → correct? --------------------------------
+    pp = params.performance
+    x_perf = feat.build("topics_p_blocked", topics, p_blocked)
+    x_sim = feat.build("topics_p_blocked_similarity", topics, p_blocked, frame["similar_count"].to_numpy(),
+                       frame["historical_accuracy"].to_numpy(np.float64), prior_accuracy)
+    t = time.perf_counter()
+    pcands = fit_kinds(pp.model, x_perf[fit], correct[fit], pp.tree, pp.mlp, params.seed)
+    cal_auroc = {k: risk.failure_auroc(correct[cal], m.predict_proba(x_perf[cal])[:, 1]) for k, m in pcands.items()}
+    p_kind = max(cal_auroc, key=lambda k: (cal_auroc[k], k == "hgb"))
+
+    def calibrated(kind: str, model, X: np.ndarray, feature_set: str) -> Predictor:
+        pred = Predictor(kind, model, feat.feature_names(feature_set, n_topics), [False, True],
+                         info={"encoder_version": encoder_version})
+        pred.calibration = Calibration.fit(pp.calibration, pred.proba(X[cal])[:, 1], correct[cal])
+        return pred
+
+    perf = calibrated(p_kind, pcands[p_kind], x_perf, "topics_p_blocked")
+    perf_sim = calibrated(p_kind, make_model(p_kind, pp.tree, pp.mlp, params.seed).fit(x_sim[fit], correct[fit]),
+                          x_sim, "topics_p_blocked_similarity")
+    x_top = feat.build("topics", topics)
+    perf_topics = calibrated(p_kind, make_model(p_kind, pp.tree, pp.mlp, params.seed).fit(x_top[fit], correct[fit]),
+                             x_top, "topics")
+    timings["performance_fit_s"] = time.perf_counter() - t
+    log.info("performance predictor: calibrate AUROC %s → %s (%.1f s)", cal_auroc, p_kind, timings["performance_fit_s"])
+
+    # ---- the practitioner's baselines on the same frames ----------------------------------------
+    t = time.perf_counter()
+    b = params.baselines
+    msp = np.maximum(p_blocked, 1 - p_blocked)
+    blocked = frame["blocked"].to_numpy(bool)
+    predicted = frame["predicted_blocked"].to_numpy(bool)
+    reducer = PCA(n_components=b.trust_pca, random_state=params.seed).fit(acts[fit]) if b.trust_pca else None
+    z = reducer.transform(acts) if reducer is not None else acts
+    trust = TrustScore(k=b.trust_k, alpha=b.trust_alpha).fit(z[fit], blocked[fit]).score(z, predicted)
+    timings["trust_score_s"] = time.perf_counter() - t
+    t = time.perf_counter()
+    cn = ConfidNet(hidden=tuple(b.confidnet_hidden), epochs=b.confidnet_epochs, seed=params.seed)
+    cn.fit(acts[fit], true_class_probability(p_blocked[fit], blocked[fit]))
+    confid = cn.predict(acts)
+    timings["confidnet_s"] = time.perf_counter() - t
+    log.info("baselines: trust score %.1f s, confidnet %.1f s", timings["trust_score_s"], timings["confidnet_s"])
+    expected = perf.calibrated(x_perf)
+    expected_sim = perf_sim.calibrated(x_sim)
+    scores = {"competency": expected, "competency_similarity": expected_sim,
+              "competency_topics_only": perf_topics.calibrated(x_top),
+              "msp": msp, "trust_score": trust, "confidnet": confid,
+              "knn_familiarity": frame["knn"].to_numpy(np.float64)}
+    probabilistic = {"competency", "competency_similarity", "competency_topics_only", "msp", "confidnet"}
+    perf_metrics = {"model": p_kind, "calibration": pp.calibration,
+                    "calibrate_auroc": {k: ev.r4(v) for k, v in cal_auroc.items()}}
+    curves, reliab = [], {}
+    for name in EVAL_SETS[:2] + ("holdout_and_test",):
+        m = np.isin(role, ("holdout", "test")) if name == "holdout_and_test" else role == name
+        perf_metrics[name] = ev.failure_scores(correct[m], {k: v[m] for k, v in scores.items()}, probabilistic)
+        if name == "test":
+            for k, v in scores.items():
+                rc = risk.risk_coverage(correct[m], v[m])
+                rc = pd.DataFrame({"coverage": rc["coverage"], "risk": rc["risk"]})
+                step = max(1, len(rc) // 200)
+                curves.append(rc.iloc[::step].assign(score=k))
+            reliab = {k: pd.DataFrame(risk.reliability_table(correct[m], np.clip(scores[k][m], 0, 1), 15))
+                      for k in ("competency", "msp", "confidnet")}
+
+    # ---- the analyzer's threshold, on the calibration frames ------------------------------------
+    an = params.analyzer
+    familiar = frame["similar_count"].to_numpy() >= an.min_similar
+    min_expected = an.min_expected_accuracy or ev.choose_min_expected(expected[cal], correct[cal], familiar[cal],
+                                                                      an.target_passed_accuracy)
+    thresholds = Thresholds(an.min_similar, float(min_expected))
+
+    # ---- the competency model, saved as the service loads it; every frame assessed -------------
+    lift_path = artifacts.artifact_path(TOPIC_LABELS)
+    lift = pq.read_table(lift_path).to_pandas()
+    interp = (artifacts.read_params(lift_path) or {}).get("interpreter", {})
+    tnames = topic_names(lift, n_topics, interp.get("top_labels", 3), interp.get("min_lift", 1.5))
+    feature_label = {f"topic_{k:02d}": (f"topic {k} ({n})" if n else f"topic {k}") for k, n in enumerate(tnames)}
+    feature_label.update({"p_blocked": "the classifier's p(blocked)"})
+    ex = params.explain
+    stats = TopicExpression.fit(topics[fit], ex.n_sigma)
+    rng = np.random.default_rng(params.seed)
+    background = x_perf[np.sort(rng.choice(np.flatnonzero(fit), min(ex.mlp_background, int(fit.sum())), replace=False))]
+    model = CompetencyModel(s_pred, perf, "topics_p_blocked", stats, feature_label, names_by_id, thresholds,
+                            encoder_version, prior_accuracy, ex.top_conditions, params.seed)
+    model.attach_explainers(background)
+    MODELS.mkdir(parents=True, exist_ok=True)
+    suffix = {"hgb": ".joblib", "mlp": ".pt"}
+    s_file, p_file = f"strategy{suffix[s_kind]}", f"performance{suffix[p_kind]}"
+    for stale in MODELS.iterdir():
+        if stale.name not in {s_file, p_file, f"{s_file}.json", f"{p_file}.json", "competency.json",
+                              "background.npy", f"performance_similarity{suffix[p_kind]}",
+                              f"performance_similarity{suffix[p_kind]}.json"}:
+            stale.unlink()
+    s_pred.save(MODELS / s_file)
+    perf.save(MODELS / p_file)
+    perf_sim.save(MODELS / f"performance_similarity{suffix[p_kind]}")
+    with artifacts.atomic_path(MODELS / "background.npy", suffix=".npy") as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, background, allow_pickle=False)
+    model.save_manifest(MODELS / "competency.json", s_file, p_file, {"background_file": "background.npy"})
+
+    t = time.perf_counter()
+    evidence = FrameEvidence(topics, p_blocked, frame["similar_count"].to_numpy(),
+                             frame["historical_accuracy"].to_numpy(np.float64), encoder_version)
+    assessed = assess_batch(evidence, model)
+    timings["assess_all_s"] = time.perf_counter() - t
+    timings["assess_ms_per_frame"] = 1000 * timings["assess_all_s"] / len(assessed)
+    log.info("assessed %d frames: %.2f ms each", len(assessed), timings["assess_ms_per_frame"])
+    shap_p = np.asarray([a.performance_shap for a in assessed])
+    shap_s = np.asarray([a.strategy_shap for a in assessed])
+    decision = np.asarray([a.decision for a in assessed])
+    low = np.asarray(["low expected performance" in a.reasons for a in assessed])
+    table = pd.DataFrame({
+        "frame_id": frame["frame_id"], "role": role, "property": frame["property"], "correct": correct,
+        "strategy": strategy.astype(np.int32), "predicted_strategy": s_hat.astype(np.int32),
+        "strategy_probability": s_proba.max(axis=1), "expected_accuracy": expected,
+        "expected_accuracy_similarity": expected_sim, "msp": msp, "trust_score": trust, "confidnet": confid,
+        "knn": frame["knn"], "similar_count": frame["similar_count"].astype(np.int64), "familiar": familiar,
+        "decision": decision, "reasons": [list(a.reasons) for a in assessed],
+        "statements": [list(a.statements) for a in assessed]})
+    artifacts.write(pa.Table.from_pandas(table, preserve_index=False), ASSESSMENTS, assessments_schema(),
+                    {"predict": to_dict(params)})
+    artifacts.write({"frame_id": frame["frame_id"].to_numpy(), "performance": list(shap_p.astype(np.float32)),
+                     "strategy": list(shap_s.astype(np.float32))}, SHAP_VALUES,
+                    shap_schema(shap_p.shape[1], n_topics), {"predict": to_dict(params)})
+
+    # ---- conditions: Gini comparison, beeswarms ------------------------------------------------
+    t = time.perf_counter()
+    report = np.isin(role, ("holdout", "test"))
+    gini_perf = ev_gini(x_perf, correct, shap_p, perf.feature_names, fit, report, ex, params.seed)
+    gini_strat = ev_gini(topics, strategy, shap_s, s_pred.feature_names, fit, report, ex, params.seed)
+    timings["gini_s"] = time.perf_counter() - t
+    expr = stats.levels(topics)
+    cond_metrics = {"n_sigma": ex.n_sigma,
+                    "high_share_test": ev.r4((expr[role == "test"] > 0).mean()),
+                    "high_share_holdout": ev.r4((expr[role == "holdout"] > 0).mean()),
+                    "gini_performance": gini_perf, "gini_strategy": gini_strat,
+                    "top_performance_conditions": top_named(shap_p[report], perf.feature_names, feature_label),
+                    "top_strategy_conditions": top_named(shap_s[report], s_pred.feature_names, feature_label)}
+
+    # ---- triage: the text's 1,000-image scenario -------------------------------------------------
+    tr = params.triage
+    pick = []
+    for name, n in (("holdout", tr.train_world), ("test", tr.test_world), ("fault", tr.fault)):
+        pool = np.flatnonzero(role == name)
+        pick.append(np.sort(rng.choice(pool, min(n, pool.size), replace=False)) if n and pool.size else pool[:0])
+    sel = np.concatenate(pick)
+    triage = ev.triage(correct[sel], ~familiar[sel], low[sel], msp[sel], role[sel] == "holdout")
+    triage["composition"] = {"train_world": int(len(pick[0])), "test_world": int(len(pick[1])),
+                             "fault": int(len(pick[2]))}
+
+    metrics = {"roles": {r: int((role == r).sum()) for r in ("fit", "calibrate", "holdout", "test", "fault")},
+               "strategy": strat_metrics, "performance": perf_metrics, "conditions": cond_metrics,
+               "analyzer": {"min_similar": thresholds.min_similar,
+                            "min_expected_accuracy": ev.r4(thresholds.min_expected_accuracy),
+                            "chosen_on_calibrate": not an.min_expected_accuracy,
+                            "override_share": {r: ev.r4((decision[role == r] != "continue normal operation").mean())
+                                               for r in ("holdout", "test", "fault")}},
+               "triage": triage}
+    artifacts.write_metrics("predict_obstacles", metrics)
+
+    # ---- figures and series ----------------------------------------------------------------------
+    test = role == "test"
+    hold = role == "holdout"
+    for name, m in (("holdout", hold), ("test", test)):
+        artifacts.save_figure(figures.confusion(ev.confusion(strategy[m], s_hat[m], classes), classes, names_by_id,
+                                                f"strategy predictor ({s_kind}), {name} frames"),
+                              PLOTS / f"fig53_confusion_{name}.png")
+    artifacts.save_figure(figures.roc_by_class(strategy[hold], s_proba[hold], classes, names_by_id,
+                                               "strategy predictor ROC by class, holdout"), PLOTS / "fig50_roc_holdout.png")
+    rc = pd.concat(curves, ignore_index=True)
+    artifacts.write_csv(rc, PLOTS / "risk_coverage_test.csv")
+    artifacts.save_figure(figures.risk_coverage(rc, "risk–coverage, test world"), PLOTS / "risk_coverage_test.png")
+    rel = pd.concat([t_.assign(score=k) for k, t_ in reliab.items()], ignore_index=True)
+    artifacts.write_csv(rel, PLOTS / "reliability_test.csv")
+    artifacts.save_figure(figures.reliability(reliab, "reliability, test world"), PLOTS / "reliability_test.png")
+    rows = np.flatnonzero(report)
+    rows = np.sort(rng.choice(rows, min(ex.beeswarm_rows, rows.size), replace=False))
+    labels_p = [feature_label.get(f, f)[:40] for f in perf.feature_names]
+    artifacts.save_figure(figures.beeswarm(shap_p[rows], x_perf[rows], labels_p,
+                                           "performance predictor: SHAP (log-odds of correct)"),
+                          PLOTS / "fig57_performance_beeswarm.png")
+    artifacts.save_figure(figures.importance_comparison(gini_perf["gini"], gini_perf["mean_abs_shap"], feature_label,
+                                                        "performance: Gini vs SHAP"), PLOTS / "fig57_gini_vs_shap.png")
+    for c in classes:
+        r = rows[s_hat[rows] == c]
+        if len(r) >= 5:
+            artifacts.save_figure(figures.beeswarm(shap_s[r], topics[r], labels_p[:n_topics],
+                                                   f"strategy {c} ({names_by_id.get(c, '')}): SHAP"),
+                                  PLOTS / f"fig59_strategy_{c:02d}_beeswarm.png")
+    artifacts.write_csv(pd.DataFrame(strat_metrics["sensitivity_k"]), PLOTS / "strategy_sensitivity_k.csv")
+    timings["stage_s"] = time.perf_counter() - start
+    artifacts.write_json({k: round(v, 3) for k, v in timings.items()}, OUT / "obstacle_timings.json")
+    log.info("strategy %s: holdout %.3f test %.3f; performance %s: test AUROC %s (MSP %s); triage passed acc %s; %s",
+             s_kind, strat_metrics["holdout"]["accuracy"], strat_metrics["test"]["accuracy"], p_kind,
+             perf_metrics["test"]["competency"]["auroc"], perf_metrics["test"]["msp"]["auroc"],
+             triage["competency"]["passed_accuracy"], {k: round(v, 1) for k, v in timings.items()})
+
+
+def ev_gini(X, y, shap_values, names, fit, report, ex, seed) -> dict:
+    """Gini importances of a forest fitted on the fit frames vs mean |SHAP| on the reporting frames."""
+    from stages.predict.explain import gini_comparison
+
+    rng = np.random.default_rng(seed)
+    rows = np.flatnonzero(fit)
+    rows = np.sort(rng.choice(rows, min(rows.size, 5000), replace=False))
+    out = gini_comparison(X[rows], y[rows], shap_values[report], names, ex.forest_trees, ex.forest_depth, seed)
+    return out
+
+
+def top_named(shap_values: np.ndarray, names: list[str], label: dict[str, str], top: int = 5) -> list[str]:
+    order = np.argsort(-np.abs(shap_values).mean(axis=0))[:top]
+    return [label.get(names[i], names[i]) for i in order]
+
+
+if __name__ == "__main__":
+    main()
