@@ -288,6 +288,7 @@ predict:
     calibrate_fraction: 0.5
     strategy:
       model: auto
+      features: auto
       tree:
         max_iter: 200
         learning_rate: 0.1

@@ -751,6 +751,9 @@ class StrategyPredictorParams:
     """predict.obstacles.strategy: topics → strategy."""
 
     model: str = spec("auto", choices=PREDICTOR_MODELS, doc="auto: the higher calibration-split accuracy")
+    features: str = spec("auto", choices=("auto", "topics", "topics_p_blocked"),
+                         doc="topics (the text) or topics + the classifier's p(blocked), known online too; "
+                             "auto: the higher calibration-split accuracy")
     tree: TreeModelParams = spec(TreeModelParams(), doc="tree model")
     mlp: MLPParams = spec(MLPParams(), doc="MLP")
     merge_groups: int = spec(4, ge=1, doc="merge the most-confused strategies down to this many groups (Figure 53)")

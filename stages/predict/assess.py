@@ -51,6 +51,7 @@ class CompetencyModel:
     strategy: Predictor
     performance: Predictor
     performance_features: str
+    strategy_features: str
     topic_stats: TopicExpression
     topic_names: dict[str, str]              # feature → interpreter name ("topic_03" → "night, dark")
     strategy_names: dict[int, str]
@@ -58,7 +59,6 @@ class CompetencyModel:
     encoder_version: str
     prior_accuracy: float                    # the bank's accuracy: fills "no similar experience"
     top_conditions: int = 3
-    explainer_seed: int = 0                  # the MLP explainer's sampling seed (trees are exact)
     strategy_explainer: Explainer | None = field(default=None, repr=False)
     performance_explainer: Explainer | None = field(default=None, repr=False)
 
@@ -69,12 +69,13 @@ class CompetencyModel:
     def save_manifest(self, path: Path, strategy_file: str, performance_file: str, extra: dict | None = None) -> Path:
         doc = {"schema": MANIFEST_SCHEMA, "version": MANIFEST_VERSION, "strategy_file": strategy_file,
                "performance_file": performance_file, "performance_features": self.performance_features,
+               "strategy_features": self.strategy_features,
                "topic_mean": self.topic_stats.mean.tolist(), "topic_std": self.topic_stats.std.tolist(),
                "n_sigma": self.topic_stats.n_sigma, "topic_names": self.topic_names,
                "strategy_names": {str(k): v for k, v in self.strategy_names.items()},
                "thresholds": asdict(self.thresholds), "encoder_version": self.encoder_version,
                "prior_accuracy": self.prior_accuracy, "top_conditions": self.top_conditions,
-               "explainer_seed": self.explainer_seed, **(extra or {})}
+               **(extra or {})}
         return artifacts.write_json(doc, path)
 
     @classmethod
@@ -86,25 +87,23 @@ class CompetencyModel:
         strategy = Predictor.load(path.parent / doc["strategy_file"])
         performance = Predictor.load(path.parent / doc["performance_file"])
         stats = TopicExpression(np.asarray(doc["topic_mean"]), np.asarray(doc["topic_std"]), doc["n_sigma"])
-        model = cls(strategy, performance, doc["performance_features"], stats, doc["topic_names"],
+        model = cls(strategy, performance, doc["performance_features"], doc["strategy_features"], stats, doc["topic_names"],
                     {int(k): v for k, v in doc["strategy_names"].items()}, Thresholds(**doc["thresholds"]),
-                    doc["encoder_version"], doc["prior_accuracy"], doc["top_conditions"],
-                    doc.get("explainer_seed", 0))
+                    doc["encoder_version"], doc["prior_accuracy"], doc["top_conditions"])
         background = None
         if doc.get("background_file"):
             background = np.load(path.parent / doc["background_file"], allow_pickle=False)
-        model.attach_explainers(background, model.explainer_seed)
+        model.attach_explainers(background)
         return model
 
-    def attach_explainers(self, background: np.ndarray | None = None, seed: int | None = None) -> None:
+    def attach_explainers(self, background: np.ndarray | None = None) -> None:
         """SHAP explainers of both predictors (an MLP needs a background of its own features)."""
         bg_s = bg_p = None
-        if background is not None:
-            bg_s = background[:, :self.n_topics]
+        if background is not None:     # the performance features; the strategy's are a prefix of them
             bg_p = background[:, :len(self.performance.feature_names)]
-        seed = self.explainer_seed if seed is None else seed
-        self.strategy_explainer = Explainer(self.strategy, bg_s, seed)
-        self.performance_explainer = Explainer(self.performance, bg_p, seed)
+            bg_s = background[:, :len(self.strategy.feature_names)]
+        self.strategy_explainer = Explainer(self.strategy, bg_s)
+        self.performance_explainer = Explainer(self.performance, bg_p)
 
 
 @dataclass(frozen=True)
@@ -190,7 +189,7 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
             else np.asarray(ev.historical_accuracy, np.float64).reshape(-1))
     if count.shape[0] != n or hist.shape[0] != n:
         raise ValueError(f"{n} topic vectors but {count.shape[0]} similar counts and {hist.shape[0]} accuracies")
-    xs = feat.build("topics", topics, n_topics=model.n_topics)
+    xs = feat.build(model.strategy_features, topics, ev.p_blocked, n_topics=model.n_topics)
     xp = feat.build(model.performance_features, topics, ev.p_blocked, count, hist, model.prior_accuracy,
                     n_topics=model.n_topics)
     sp = model.strategy.proba(xs)
@@ -205,8 +204,9 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
         model.attach_explainers()
     shap_s = model.strategy_explainer.values(xs, s_idx)
     shap_p = model.performance_explainer.values(xp)
-    expr_s = model.topic_stats.levels(xs)
-    expr_p = np.hstack([expr_s, np.zeros((n, xp.shape[1] - xs.shape[1]), np.int8)])
+    expr_t = model.topic_stats.levels(topics)   # high / low for topics; the other features "typical"
+    expr_s, expr_p = (np.hstack([expr_t, np.zeros((n, w - topics.shape[1]), np.int8)])
+                      for w in (xs.shape[1], xp.shape[1]))
     th = model.thresholds
     out = []
     for i in range(n):

@@ -87,11 +87,11 @@ def assessments_schema() -> artifacts.Schema:
     ]))
 
 
-def shap_schema(n_perf: int, n_topics: int) -> artifacts.Schema:
+def shap_schema(n_perf: int, n_strategy: int) -> artifacts.Schema:
     return artifacts.Schema("obstacle_shap", 1, pa.schema([
         pa.field("frame_id", pa.int64(), nullable=False),
         pa.field("performance", pa.list_(pa.float32(), n_perf), nullable=False),
-        pa.field("strategy", pa.list_(pa.float32(), n_topics), nullable=False),   # of the predicted strategy
+        pa.field("strategy", pa.list_(pa.float32(), n_strategy), nullable=False),  # of the predicted strategy
     ]))
 
 
@@ -139,10 +139,10 @@ def fit_kinds(kind: str, X: np.ndarray, y: np.ndarray, tree, mlp, seed: int) -> 
     return {k: make_model(k, tree, mlp, seed).fit(X, y) for k in (KINDS if kind == "auto" else (kind,))}
 
 
-def strategy_sensitivity(clusterer, frame: pd.DataFrame, topics: np.ndarray, role: np.ndarray,
+def strategy_sensitivity(clusterer, frame: pd.DataFrame, X: np.ndarray, role: np.ndarray,
                          params: PredictObstacleParams) -> list[dict]:
-    """Strategy-predictor accuracy (the tree model, holdout) when k-means on the same 2-D embedding
-    uses another k; the majority share is its chance level."""
+    """Strategy-predictor accuracy (the tree model on the chosen features ``X``, holdout) when k-means
+    on the same 2-D embedding uses another k; the majority share is its chance level."""
     emb = frame[["x", "y"]].to_numpy(np.float64)
     if clusterer.embedding_.shape[1] != 2:
         return []
@@ -150,11 +150,13 @@ def strategy_sensitivity(clusterer, frame: pd.DataFrame, topics: np.ndarray, rol
     rows = []
     p = params.strategy
     for k in p.sensitivity_k:
+        if k >= len(fitted):
+            continue
         km = clusterer._kmeans(int(k)).fit(_as_series(fitted))
         labels = np.asarray(km.predict(_as_series(emb)), np.int64)
         fit, hold = role == "fit", role == "holdout"
-        m = make_model("hgb", p.tree, p.mlp, params.seed).fit(topics[fit], labels[fit])
-        pred = m.predict(topics[hold])
+        m = make_model("hgb", p.tree, p.mlp, params.seed).fit(X[fit], labels[fit])
+        pred = m.predict(X[hold])
         rows.append({"k": int(k), "holdout_accuracy": ev.r4((pred == labels[hold]).mean()),
                      "majority_share": ev.r4(np.bincount(labels[hold]).max() / hold.sum())})
     return rows
@@ -186,33 +188,43 @@ def main() -> None:
     names_by_id = dict(zip(frame["strategy"].astype(int), frame["strategy_label"]))
     prior_accuracy = float(correct[fit].mean())
 
-    # ---- strategy predictor: topics → strategy ------------------------------------------------
+    # ---- strategy predictor: topics (+ p(blocked)) → strategy ----------------------------------
     sp = params.strategy
     t = time.perf_counter()
-    cands = fit_kinds(sp.model, topics[fit], strategy[fit], sp.tree, sp.mlp, params.seed)
-    cal_acc = {k: float((m.predict(topics[cal]) == strategy[cal]).mean()) for k, m in cands.items()}
-    s_kind = max(cal_acc, key=lambda k: (cal_acc[k], k == "hgb"))
+    sets = ("topics", "topics_p_blocked") if sp.features == "auto" else (sp.features,)
+    x_sets = {f: feat.build(f, topics, p_blocked) for f in sets}
+    cands = {(f, k): m for f in sets for k, m in fit_kinds(sp.model, x_sets[f][fit], strategy[fit], sp.tree,
+                                                           sp.mlp, params.seed).items()}
+    cal_acc = {c: float((m.predict(x_sets[c[0]][cal]) == strategy[cal]).mean()) for c, m in cands.items()}
+    s_feat, s_kind = max(cal_acc, key=lambda c: (cal_acc[c], c[1] == "hgb", c[0] == "topics"))
     classes = sorted(int(c) for c in np.unique(strategy[fit]))
-    s_pred = Predictor(s_kind, cands[s_kind], feat.feature_names("topics", n_topics), classes,
+    x_strat = x_sets[s_feat]
+    s_pred = Predictor(s_kind, cands[(s_feat, s_kind)], feat.feature_names(s_feat, n_topics), classes,
                        info={"encoder_version": encoder_version})
     timings["strategy_fit_s"] = time.perf_counter() - t
-    log.info("strategy predictor: calibrate accuracy %s → %s (%.1f s)", cal_acc, s_kind, timings["strategy_fit_s"])
-    s_proba = s_pred.proba(topics)
+    log.info("strategy predictor: calibrate accuracy %s → %s on %s (%.1f s)", cal_acc, s_kind, s_feat,
+             timings["strategy_fit_s"])
+    s_proba = s_pred.proba(x_strat)
     s_hat = np.asarray(classes)[np.argmax(s_proba, axis=1)]
     merge_map = ev.merge_confusable(ev.confusion(strategy[cal], s_hat[cal], classes), sp.merge_groups)
-    strat_metrics = {"model": s_kind, "calibrate_accuracy": {k: ev.r4(v) for k, v in cal_acc.items()},
-                     "k": len(classes), "merge_groups": sp.merge_groups,
+    hold = role == "holdout"
+    # The confound: how much of the strategy the classifier's own output already gives.
+    p_only = make_model("hgb", sp.tree, sp.mlp, params.seed).fit(p_blocked[fit, None], strategy[fit])
+    strat_metrics = {"model": s_kind, "features": s_feat, "k": len(classes), "merge_groups": sp.merge_groups,
+                     "calibrate_accuracy": {f"{f}.{k}": ev.r4(v) for (f, k), v in cal_acc.items()},
+                     "holdout_accuracy_by_candidate": {
+                         f"{f}.{k}": ev.r4((m.predict(x_sets[f][hold]) == strategy[hold]).mean())
+                         for (f, k), m in cands.items()},
+                     "p_blocked_only_accuracy": {name: ev.r4((p_only.predict(p_blocked[role == name, None])
+                                                               == strategy[role == name]).mean())
+                                                 for name in ("holdout", "test")},
                      "merge_map": {f"s{c:02d}": int(g) for c, g in zip(classes, merge_map)}}
     for name in EVAL_SETS:
         m = role == name
         strat_metrics[name] = ev.strategy_report(strategy[m], s_hat[m], s_proba[m], classes, merge_map)
-    for k, model in cands.items():
-        hold = role == "holdout"
-        strat_metrics.setdefault("holdout_accuracy_by_model", {})[k] = ev.r4((model.predict(topics[hold]) ==
-                                                                              strategy[hold]).mean())
     t = time.perf_counter()
     clusterer = joblib.load(CLUSTERER_PATH)
-    strat_metrics["sensitivity_k"] = strategy_sensitivity(clusterer, frame, topics, role, params)
+    strat_metrics["sensitivity_k"] = strategy_sensitivity(clusterer, frame, x_strat, role, params)
     timings["strategy_sensitivity_s"] = time.perf_counter() - t
     log.info("sensitivity to k: %s", strat_metrics["sensitivity_k"])
 
@@ -224,7 +236,7 @@ def main() -> None:
     t = time.perf_counter()
     pcands = fit_kinds(pp.model, x_perf[fit], correct[fit], pp.tree, pp.mlp, params.seed)
     cal_auroc = {k: risk.failure_auroc(correct[cal], m.predict_proba(x_perf[cal])[:, 1]) for k, m in pcands.items()}
-    p_kind = max(cal_auroc, key=lambda k: (cal_auroc[k], k == "hgb"))
+    p_kind = max(cal_auroc, key=lambda k: (-1.0 if cal_auroc[k] is None else cal_auroc[k], k == "hgb"))
 
     def calibrated(kind: str, model, X: np.ndarray, feature_set: str) -> Predictor:
         pred = Predictor(kind, model, feat.feature_names(feature_set, n_topics), [False, True],
@@ -247,7 +259,8 @@ def main() -> None:
     msp = np.maximum(p_blocked, 1 - p_blocked)
     blocked = frame["blocked"].to_numpy(bool)
     predicted = frame["predicted_blocked"].to_numpy(bool)
-    reducer = PCA(n_components=b.trust_pca, random_state=params.seed).fit(acts[fit]) if b.trust_pca else None
+    n_pca = min(b.trust_pca, int(fit.sum()), acts.shape[1])
+    reducer = PCA(n_components=n_pca, random_state=params.seed).fit(acts[fit]) if b.trust_pca else None
     z = reducer.transform(acts) if reducer is not None else acts
     trust = TrustScore(k=b.trust_k, alpha=b.trust_alpha).fit(z[fit], blocked[fit]).score(z, predicted)
     timings["trust_score_s"] = time.perf_counter() - t
@@ -297,8 +310,8 @@ def main() -> None:
     stats = TopicExpression.fit(topics[fit], ex.n_sigma)
     rng = np.random.default_rng(params.seed)
     background = x_perf[np.sort(rng.choice(np.flatnonzero(fit), min(ex.mlp_background, int(fit.sum())), replace=False))]
-    model = CompetencyModel(s_pred, perf, "topics_p_blocked", stats, feature_label, names_by_id, thresholds,
-                            encoder_version, prior_accuracy, ex.top_conditions, params.seed)
+    model = CompetencyModel(s_pred, perf, "topics_p_blocked", s_feat, stats, feature_label, names_by_id, thresholds,
+                            encoder_version, prior_accuracy, ex.top_conditions)
     model.attach_explainers(background)
     MODELS.mkdir(parents=True, exist_ok=True)
     suffix = {"hgb": ".joblib", "mlp": ".pt"}
@@ -339,13 +352,13 @@ def main() -> None:
                     {"predict": to_dict(params)})
     artifacts.write({"frame_id": frame["frame_id"].to_numpy(), "performance": list(shap_p.astype(np.float32)),
                      "strategy": list(shap_s.astype(np.float32))}, SHAP_VALUES,
-                    shap_schema(shap_p.shape[1], n_topics), {"predict": to_dict(params)})
+                    shap_schema(shap_p.shape[1], shap_s.shape[1]), {"predict": to_dict(params)})
 
     # ---- conditions: Gini comparison, beeswarms ------------------------------------------------
     t = time.perf_counter()
     report = np.isin(role, ("holdout", "test"))
     gini_perf = ev_gini(x_perf, correct, shap_p, perf.feature_names, fit, report, ex, params.seed)
-    gini_strat = ev_gini(topics, strategy, shap_s, s_pred.feature_names, fit, report, ex, params.seed)
+    gini_strat = ev_gini(x_strat, strategy, shap_s, s_pred.feature_names, fit, report, ex, params.seed)
     timings["gini_s"] = time.perf_counter() - t
     expr = stats.levels(topics)
     cond_metrics = {"n_sigma": ex.n_sigma,
@@ -402,7 +415,7 @@ def main() -> None:
     for c in classes:
         r = rows[s_hat[rows] == c]
         if len(r) >= 5:
-            artifacts.save_figure(figures.beeswarm(shap_s[r], topics[r], labels_p[:n_topics],
+            artifacts.save_figure(figures.beeswarm(shap_s[r], x_strat[r], labels_p[:x_strat.shape[1]],
                                                    f"strategy {c} ({names_by_id.get(c, '')}): SHAP"),
                                   PLOTS / f"fig59_strategy_{c:02d}_beeswarm.png")
     artifacts.write_csv(pd.DataFrame(strat_metrics["sensitivity_k"]), PLOTS / "strategy_sensitivity_k.csv")

@@ -23,6 +23,7 @@ import numpy as np
 from stages.artifacts import read_table
 from stages.encode.bank import FAMILIARITY_SCHEMA, bank_schema, topic_matrix, topics_schema
 from stages.encode.encoder import ExperienceEncoder
+from stages.predict.assess import CONTINUE, OVERRIDE, CompetencyModel, FrameEvidence, assess
 from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 
@@ -193,6 +194,48 @@ def check_encode_artifacts(root: Path) -> dict:
     return metrics
 
 
+def check_cluster_and_predict_artifacts(root: Path, k_topics: int, width: int) -> None:
+    """Every frame has a strategy and an assessment; the bank's strategy column is filled; the saved
+    competency model, loaded as the service loads it, assesses a frame exactly as the stage did."""
+    from stages.cluster.obstacles import STRATEGIES_SCHEMA
+    from stages.predict.obstacles import assessments_schema
+
+    topics = read_table(root / "data/encode/obstacle_topics.parquet", topics_schema(k_topics, width))
+    strat = read_table(root / "data/cluster/obstacle_strategies.parquet", STRATEGIES_SCHEMA).to_pandas()
+    assert strat["frame_id"].tolist() == topics.column("frame_id").to_pylist()
+    cm = json.loads((root / "metrics/cluster_obstacles.json").read_text())
+    assert strat["strategy"].between(0, cm["k"]["chosen"] - 1).all()
+    bank = read_table(root / "data/cluster/obstacle_memory_bank.parquet", bank_schema(k_topics, width)).to_pandas()
+    assert bank["strategy"].notna().all()
+    by_id = strat.set_index("frame_id")["strategy"]
+    assert (bank["strategy"].to_numpy() == by_id.loc[bank["frame_id"]].to_numpy()).all()
+
+    a = read_table(root / "data/predict/obstacle_assessments.parquet", assessments_schema()).to_pandas()
+    assert a["frame_id"].tolist() == strat["frame_id"].tolist()
+    assert set(a["decision"]) <= {CONTINUE, OVERRIDE}
+    assert ((a["decision"] == OVERRIDE) == (a["reasons"].map(len) > 0)).all()
+    assert a["statements"].map(len).min() >= 4
+    pm = json.loads((root / "metrics/predict_obstacles.json").read_text())
+    assert pm["triage"]["frames"] == sum(pm["triage"]["composition"].values())
+    assert pm["performance"]["test"]["_frames"]["n"] == int((a["role"] == "test").sum())
+
+    model = CompetencyModel.load(root / "data/predict/obstacle_models/competency.json")
+    fam = read_table(root / "data/encode/obstacle_familiarity.parquet", FAMILIARITY_SCHEMA).to_pandas()
+    from stages.record.obstacles import activation_schema
+    import pyarrow.parquet as pq
+
+    rec_path = root / "data/record/obstacle_activations.parquet"
+    field = pq.read_schema(rec_path).field("activations")
+    rec = read_table(rec_path, activation_schema(field.type.list_size, "float16"), columns=["p_blocked"])
+    matrix = topic_matrix(topics)
+    for i in (0, len(a) - 1):
+        got = assess(FrameEvidence(matrix[i], rec.column("p_blocked")[i].as_py(), int(fam["similar_count"][i]),
+                                   fam["historical_accuracy"][i], model.encoder_version), model)
+        assert got.decision == a["decision"][i]
+        assert got.expected_accuracy == pytest.approx(float(a["expected_accuracy"][i]), abs=1e-6)
+        assert got.strategy == a["predicted_strategy"][i]
+
+
 # -- tests --------------------------------------------------------------------------------------
 def test_deep_merge():
     base = {"a": {"b": 1, "c": [1, 2], "d": {"e": 1}}, "f": 2}
@@ -258,4 +301,5 @@ def test_full_pipeline_tiny(tmp_path):
         for out in stage.get("outs", []):
             assert (root / out["path"]).exists(), f"stage {name}: output {out['path']} missing"
     check_pursuit_artifacts(root, params)
-    check_encode_artifacts(root)
+    em = check_encode_artifacts(root)
+    check_cluster_and_predict_artifacts(root, em["topics"], em["topics"] * em["layout_blocks"])

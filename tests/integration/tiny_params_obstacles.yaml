@@ -21,7 +21,7 @@ simulate:
     lidar:
       n_rays: 31
     train:
-      n_paths: 5
+      n_paths: 10          # val_fraction 0.2 → 2 held-out paths: predict calibrates on one, reports on the other
       n_obstacles: 12
       arena_size: 40.0
       kinds: [building, jersey_barrier, wall, red_smooth]

@@ -71,7 +71,7 @@ def model(train) -> CompetencyModel:
     m = make_model("hgb", tree, MLPParams(), 0).fit(xp[fit], train["correct"][fit])
     calibration = Calibration.fit("isotonic", m.predict_proba(xp[cal])[:, 1], train["correct"][cal])
     performance = Predictor("hgb", m, feat.feature_names(PERF_FEATURES, K), [0, 1], calibration)
-    return CompetencyModel(strategy, performance, PERF_FEATURES, TopicExpression.fit(train["topics"], 2.0),
+    return CompetencyModel(strategy, performance, PERF_FEATURES, "topics", TopicExpression.fit(train["topics"], 2.0),
                            TOPIC_NAMES, STRATEGY_NAMES, TH, ENCODER, prior)
 
 
@@ -300,15 +300,22 @@ def test_multiclass_tree_shap_explains_the_class_asked(model, frames):
         ex.values(xs, 4)
 
 
-def test_mlp_explainer_needs_a_background_and_is_seeded(model, train, frames):
+def test_mlp_explainer_needs_a_background_and_is_additive(model, train, frames):
     xp_train = perf_matrix(train, model.prior_accuracy)
     mlp = make_model("mlp", TreeModelParams(), MLPParams(hidden=(8,), epochs=3, dropout=0.0), 0)
     pred = Predictor("mlp", mlp.fit(xp_train, train["correct"]), model.performance.feature_names, [0, 1])
     with pytest.raises(ValueError, match="needs a background"):
         Explainer(pred)
     xp = perf_matrix(frames, model.prior_accuracy)[:5]
-    a = Explainer(pred, xp_train[:50], seed=3).values(xp)
-    b = Explainer(pred, xp_train[:50], seed=3).values(xp)
+    bg = xp_train[:50]
+    a = Explainer(pred, bg).values(xp)
+    b = Explainer(pred, bg).values(xp)
     assert a.shape == (5, len(pred.feature_names))                      # one column: class 1's log-odds
-    np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(a, b)                                 # DeepLIFT: no sampling
     assert np.abs(a).max() > 0
+    # additive: each row's values sum to its log-odds minus the background's mean log-odds
+    import torch
+    with torch.no_grad():
+        z = pred.model.module_(torch.as_tensor(np.vstack([xp, bg]), dtype=torch.float32)).numpy()
+    log_odds = z[:, 1] - z[:, 0]
+    np.testing.assert_allclose(a.sum(axis=1), log_odds[:5] - log_odds[5:].mean(), atol=1e-4)
