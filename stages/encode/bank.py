@@ -69,9 +69,10 @@ class BankVersionError(artifacts.ArtifactError):
     """A memory bank was written by another encoder than the one querying it."""
 
 
-def bank_metadata(encoder_version: str, params: dict) -> dict:
-    """What the bank's file metadata records: the encoder fingerprint and the stage params."""
-    return {"encoder_version": encoder_version, "params": params}
+def bank_metadata(encoder_version: str, params: dict, similarity: dict | None = None) -> dict:
+    """What the bank's file metadata records: the encoder fingerprint, the stage params and the
+    similarity settings a query needs (the chosen KL threshold unrounded, ε, the sparse floor, k)."""
+    return {"encoder_version": encoder_version, "params": params, "similarity": similarity or {}}
 
 
 def read_bank(path: Path, encoder_version: str, n_topics: int, width: int) -> pa.Table:

@@ -67,7 +67,11 @@ def main() -> None:
     split = meta["split"].to_numpy()
 
     enc = experience.encode_frames(images, split, params)
-    encoder, topics, layout = enc.encoder, enc.topics, enc.layout
+    # Everything downstream (and the online service) sees the stored float32 values, so offline and
+    # online similarity agree to the bit.
+    encoder = enc.encoder
+    layout = enc.layout.astype(np.float32).astype(np.float64)
+    topics = encoder.frame_topics(layout)
     encoder.save(ENCODER)
     k, width, blocks = encoder.n_topics, layout.shape[1], encoder.blocks
     cols = {c: meta[c].to_numpy() for c in ("frame_id", "world", "path", "step", "property", "split", "fault",
@@ -80,10 +84,11 @@ def main() -> None:
                                                        "blocked", "p_blocked", "correct")}
     bank_cols.update(topics=_fixed(topics[fit]), layout=_fixed(layout[fit]), strategy=pa.nulls(int(fit.sum()), pa.int32()),
                      labels=[labels[i] for i in np.flatnonzero(fit)])
-    bank_path = artifacts.write(bank_cols, BANK, bank_mod.bank_schema(k, width),
-                                bank_mod.bank_metadata(encoder.version_, to_dict(params)))
-
     fam = experience.assess_familiarity(layout, meta, acts, params, blocks)
+    sim = {"kl_threshold": fam.threshold, "eps": params.similarity.eps, "sparse_floor": params.similarity.sparse_floor,
+           "kth": params.similarity.kth, "blocks": blocks}
+    bank_path = artifacts.write(bank_cols, BANK, bank_mod.bank_schema(k, width),
+                                bank_mod.bank_metadata(encoder.version_, to_dict(params), sim))
     f = fam.frame
     artifacts.write({**{c: f[c].to_numpy() for c in f.columns if c != "historical_accuracy"},
                      "historical_accuracy": pa.array(f["historical_accuracy"].to_numpy(), pa.float32(),

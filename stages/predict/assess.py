@@ -145,7 +145,7 @@ def decide(familiar: bool, expected_accuracy: float, th: Thresholds) -> tuple[st
 
 
 def _pct(x: float) -> str:
-    return f"{100 * x:.0f} %"
+    return f"{100 * x:.1f} %"
 
 
 def _describe(cs: tuple[Condition, ...], target: str) -> str:

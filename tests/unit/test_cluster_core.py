@@ -27,6 +27,19 @@ def test_core_imports_no_domain_module():
     assert run.returncode == 0, run.stderr
 
 
+PURSUIT_MODULES = ("stages.cluster.pursuit", "stages.simulate.pursuit", "stages.simulate.games",
+                   "stages.simulate.tracker", "stages.simulate.env", "stages.record.rollout", "stages.record.pursuit",
+                   "stages.train.pursuit", "stages.train.ddpg")
+
+
+def test_obstacle_front_end_reuses_the_core_without_any_pursuit_module():
+    code = ("import sys, stages.cluster.obstacles as o, stages.cluster.core as c; "
+            "assert o.core is c; "
+            f"bad=[m for m in sys.modules if m.startswith({PURSUIT_MODULES!r})]; assert not bad, bad")
+    run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+
+
 def test_make_clusterer_and_embedder_map_the_params():
     c = make_clusterer(EmbeddingParams(pca_components=7, n_epochs=0), KChoiceParams(k_min=3, k_max=9, force_k=0), 4)
     assert (c.pca_components, c.n_epochs, c.k_min, c.k_max, c.n_clusters, c.random_state) == (7, None, 3, 9, None, 4)

@@ -119,8 +119,8 @@ def fields(**over) -> dict:
 
 def test_statements_familiar_and_suitable():
     assert statements(fields(), TH) == (
-        "Familiar: 4 similar past experiences; the classifier was right on 80 % of them.",
-        "Suitable: expected accuracy 83 %, at or above the 70 % required.",
+        "Familiar: 4 similar past experiences; the classifier was right on 80.0 % of them.",
+        "Suitable: expected accuracy 83.4 %, at or above the 70.0 % required.",
         'Strategy: 5 "chase" (probability 0.62).',
         "Why this expected accuracy: night, dark is high (lowers expected accuracy); "
         "p_blocked (raises expected accuracy).",
@@ -135,7 +135,7 @@ def test_statements_unfamiliar_and_not_suitable():
     assert out == (
         "Unfamiliar: 1 similar past experiences (at least 2 needed); "
         "the machine has not been trained on inputs like this.",
-        "Not suitable: expected accuracy 55 %, below the 70 % required.",
+        "Not suitable: expected accuracy 55.0 %, below the 70.0 % required.",
         'Strategy: 5 "chase" (probability 0.62).',
         "Decision: manual override recommended (unfamiliar).")
     both = statements(fields(decision=OVERRIDE, reasons=("unfamiliar", "low expected performance")), TH)

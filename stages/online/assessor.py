@@ -1,0 +1,220 @@
+"""One image in, the whole competency assessment out (Chapter 4 §8), from the pipeline's artifacts.
+
+The same functions the stages call, in the same order: the classifier (stages.train.classifier),
+the frozen experience encoder (stages.encode.encoder), environment similarity against the memory
+bank (stages.encode.similarity, with the threshold the encode stage chose), and
+:func:`stages.predict.assess.assess_batch` (predictors, SHAP conditions, statements, analyzer).
+What the Element Ingester adds (users' labels, new experiences) comes from an SQLite store and is
+used by the next query.
+"""
+from __future__ import annotations
+
+import dataclasses
+import io
+import time
+from pathlib import Path
+
+import numpy as np
+import pyarrow.parquet as pq
+import torch
+
+from stages import artifacts
+from stages.encode import similarity
+from stages.encode.bank import bank_schema, topic_matrix
+from stages.encode.encoder import ExperienceEncoder
+from stages.online.store import ExperienceStore
+from stages.predict.assess import CompetencyModel, FrameEvidence, assess_batch
+from stages.train.classifier import infer_with_activations, load_model, to_tensor
+
+CLASSIFIER = Path("data/train/obstacle_classifier.pt")
+ENCODER = Path("data/encode/obstacle_encoder.npz")
+BANK = Path("data/cluster/obstacle_memory_bank.parquet")
+MODEL = Path("data/predict/obstacle_models/competency.json")
+STORE = Path("data/online/ingested.sqlite")
+MAX_UPLOAD_BYTES = 4 * 1024 * 1024
+MAX_PIXELS = 4096 * 4096
+
+
+class ImageError(ValueError):
+    """An input image cannot be assessed (says why); a service answers it with a 4xx."""
+
+
+def decode_image(data: bytes, size: int, max_bytes: int = MAX_UPLOAD_BYTES, max_pixels: int = MAX_PIXELS) -> np.ndarray:
+    """(size, size, 3) uint8 RGB from PNG or JPEG bytes; anything else raises ImageError.
+
+    The header is read before any pixel is decoded, so a huge or bomb image costs nothing. Only
+    8-bit RGB at the classifier's size is accepted: a resize or a colour conversion would change what
+    the classifier and the vocabulary see, so the caller must send frames as the robot's camera does.
+    """
+    from PIL import Image, UnidentifiedImageError
+
+    if not data:
+        raise ImageError("empty upload (0 bytes)")
+    if len(data) > max_bytes:
+        raise ImageError(f"upload of {len(data)} bytes exceeds the {max_bytes}-byte limit")
+    try:
+        with Image.open(io.BytesIO(data)) as im:
+            if im.format not in ("PNG", "JPEG"):
+                raise ImageError(f"unsupported image format {im.format!r}: send PNG or JPEG")
+            w, h = im.size
+            if w * h > max_pixels:
+                raise ImageError(f"image of {w}×{h} pixels exceeds the {max_pixels}-pixel limit")
+            if im.mode != "RGB":
+                raise ImageError(f"image mode {im.mode!r}: send 8-bit RGB (no grayscale, alpha or 16-bit)")
+            if im.format == "PNG" and data[24] != 8:   # IHDR's bit depth: Pillow opens 16-bit RGB as "RGB"
+                raise ImageError(f"{data[24]}-bit PNG: send 8-bit RGB (no grayscale, alpha or 16-bit)")
+            if (w, h) != (size, size):
+                raise ImageError(f"image of {w}×{h} pixels: the classifier takes {size}×{size} camera frames")
+            im.load()
+            arr = np.asarray(im, dtype=np.uint8)
+    except ImageError:
+        raise
+    except Image.DecompressionBombError:   # Pillow's own pixel cap, checked at open (not an OSError)
+        raise ImageError(f"image exceeds the {max_pixels}-pixel limit (declared size too large)") from None
+    except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
+        raise ImageError(f"not a decodable PNG or JPEG image ({exc})") from None
+    if arr.shape != (size, size, 3):
+        raise ImageError(f"decoded image has shape {arr.shape}, expected ({size}, {size}, 3)")
+    return np.ascontiguousarray(arr)
+
+
+class OnlineAssessor:
+    """Loads every artifact once; :meth:`assess_images` assesses frames."""
+
+    def __init__(self, root: Path = Path("."), store_path: Path | None = None, threads: int = 1):
+        root = Path(root)
+        torch.set_num_threads(threads)
+        self.classifier = load_model(root / CLASSIFIER)
+        self.image_size = int(self.classifier.config["image_size"])
+        self.encoder = ExperienceEncoder.load(root / ENCODER)
+        self.model = CompetencyModel.load(root / MODEL)
+        bank_path = root / BANK
+        meta = artifacts.read_params(bank_path) if bank_path.exists() else None
+        if not meta:
+            raise artifacts.ArtifactError(f"{bank_path}: memory bank not found (run dvc repro)")
+        versions = {"encoder": self.encoder.version_, "memory bank": meta.get("encoder_version"),
+                    "competency model": self.model.encoder_version}
+        if len(set(versions.values())) != 1:
+            raise artifacts.ArtifactError(f"artifacts from different encoders {versions}: rerun dvc repro")
+        self.encoder_version = self.encoder.version_
+        sim = meta.get("similarity")
+        if not sim:
+            raise artifacts.ArtifactError(f"{bank_path}: no similarity settings in its metadata (rerun dvc repro)")
+        self.threshold, self.eps, self.floor, self.kth = (float(sim["kl_threshold"]), float(sim["eps"]),
+                                                         float(sim["sparse_floor"]), int(sim["kth"]))
+        k, width = self.encoder.n_topics, self.encoder.n_topics * self.encoder.blocks
+        table = artifacts.read_table(bank_path, bank_schema(k, width),
+                                     columns=["frame_id", "world", "path", "layout", "correct", "strategy"])
+        # each stored experience's path, as offline: a frame of a stored path never counts its own path
+        keys = [f"{w}/{p}" for w, p in zip(table.column("world").to_pylist(), table.column("path").to_pylist())]
+        self._path_code = {k_: i for i, k_ in enumerate(dict.fromkeys(keys))}
+        self._base_groups = np.asarray([self._path_code[k_] for k_ in keys], np.int64)
+        self._base_layout = topic_matrix(table, "layout").astype(np.float64)
+        self._base_correct = table.column("correct").to_numpy().astype(bool)
+        self._base_strategy = table.column("strategy").to_numpy(zero_copy_only=False).astype(np.int64)
+        self.bank_frame_ids = table.column("frame_id").to_numpy()
+        self.n_strategies = max(self.model.strategy_names) + 1
+        self.store = ExperienceStore(root / STORE if store_path is None else store_path)
+        self._store_version = None
+        self._refresh()
+
+    # -- the bank: the pipeline's plus the ingested ---------------------------------------------
+    def _refresh(self) -> None:
+        v = self.store.version()
+        if v == self._store_version:
+            return
+        width = self._base_layout.shape[1]
+        extra = self.store.experiences(self.encoder_version, width)
+        layout = np.vstack([self._base_layout, extra.layout]) if len(extra.ids) else self._base_layout
+        groups = np.r_[self._base_groups, np.full(len(extra.ids), -1, np.int64)]
+        self.bank = similarity.Bank.from_topics(layout, self.eps, groups, self.encoder.blocks, self.floor)
+        self.bank_correct = np.r_[self._base_correct, extra.correct]
+        self.bank_strategy = np.r_[self._base_strategy, extra.strategy]
+        self.n_ingested = int(len(extra.ids))
+        self.topic_labels = self.store.labels("topic")
+        self._store_version = v
+
+    def _model_with_labels(self) -> CompetencyModel:
+        if not self.topic_labels:
+            return self.model
+        names = dict(self.model.topic_names)
+        for t, labs in self.topic_labels.items():
+            key = f"topic_{t:02d}"
+            if key in names:
+                names[key] = f"{names[key]} [user: {', '.join(labs)}]"
+        return dataclasses.replace(self.model, topic_names=names)
+
+    # -- assessment ----------------------------------------------------------------------------
+    def classify(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """p(blocked) and the penultimate activations of (n, H, W, 3) uint8 frames."""
+        with torch.no_grad():
+            return infer_with_activations(self.classifier, to_tensor(images))
+
+    def encode(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Topic layouts and frame topics, rounded to float32 as the pipeline stores them."""
+        layout = self.encoder.transform(list(images)).astype(np.float32).astype(np.float64)
+        return layout, self.encoder.frame_topics(layout)
+
+    def assess_images(self, images: np.ndarray, frame_ids: list | None = None,
+                      own_paths: list[str] | None = None) -> list[dict]:
+        """The assessment of each frame as a JSON-ready dict, with per-component timings (ms).
+
+        ``own_paths``: each frame's "world/path" when it comes from a recorded path, so that (as
+        offline) the stored experiences of its own path do not count; None for new frames.
+        """
+        images = np.asarray(images)
+        if images.ndim != 4 or images.shape[1:] != (self.image_size, self.image_size, 3) or images.dtype != np.uint8:
+            raise ImageError(f"frames of shape {images.shape} {images.dtype}: expected (n, {self.image_size}, "
+                             f"{self.image_size}, 3) uint8")
+        self._refresh()
+        n = len(images)
+        t0 = time.perf_counter()
+        p_blocked, _ = self.classify(images)
+        t1 = time.perf_counter()
+        layout, topics = self.encode(images)
+        t2 = time.perf_counter()
+        query_groups = None if own_paths is None else np.asarray([self._path_code.get(k, -1) for k in own_paths],
+                                                                  np.int64)
+        fam = similarity.familiarity(layout, self.bank, self.bank_correct, self.threshold, query_groups,
+                                     strategies=self.bank_strategy, n_strategies=self.n_strategies, kth=self.kth)
+        t3 = time.perf_counter()
+        model = self._model_with_labels()
+        assessed = assess_batch(FrameEvidence(topics, p_blocked.astype(np.float64), fam.similar_count,
+                                              fam.historical_accuracy, self.encoder_version), model)
+        t4 = time.perf_counter()
+        per = {"classifier": (t1 - t0), "encoder": (t2 - t1), "similarity": (t3 - t2), "assessment": (t4 - t3)}
+        out = []
+        for i, a in enumerate(assessed):
+            d = a.to_dict()
+            counts = fam.strategy_counts[i]
+            d.update({
+                "frame_id": None if frame_ids is None else frame_ids[i],
+                "p_blocked": float(p_blocked[i]),
+                "ml_decision": "blocked" if p_blocked[i] >= 0.5 else "free",
+                "similar_strategies": {model.strategy_names.get(s, str(s)): int(c)
+                                       for s, c in enumerate(counts) if c > 0},
+                "min_kl": float(fam.min_kl[i]), "kth_kl": float(fam.kth_kl[i]),
+                "topics": [float(x) for x in topics[i]],
+                "timings_ms": {k: round(1000 * v / n, 3) for k, v in per.items()}
+                | {"total": round(1000 * sum(per.values()) / n, 3)},
+            })
+            out.append(d)
+        return out
+
+    def ingest(self, image: np.ndarray, correct: bool, note: str = "") -> int:
+        """Add an assessed frame with its true outcome to the memory bank (the store); returns its id.
+        Its strategy is the predicted one (the activation clusterer is an offline model)."""
+        a = self.assess_images(image[None])[0]
+        layout, _ = self.encode(image[None])
+        exp_id = self.store.add_experience(self.encoder_version, layout[0], a["p_blocked"], bool(correct),
+                                           int(a["strategy"]), note)
+        self._refresh()   # the bank (and /health's counts) include it now, not at the next assessment
+        return exp_id
+
+
+def frames_from_parquet(path: Path) -> tuple[list[int], list[bytes], list[dict]]:
+    """Frame ids, PNG bytes and truth (world, property, fault, blocked) of an obstacle_frames file."""
+    cols = ["frame_id", "world", "property", "fault", "fault_mode", "blocked", "png"]
+    t = pq.read_table(path, columns=cols)
+    truth = t.drop_columns(["png"]).to_pylist()
+    return t.column("frame_id").to_pylist(), t.column("png").to_pylist(), truth

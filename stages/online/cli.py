@@ -1,0 +1,157 @@
+"""``caml``: assess frames from the command line, or serve the assessment and the Competency UI.
+
+    caml assess IMAGE|DIR|frames.parquet ...     one JSON line per frame on stdout
+    caml serve [--host 127.0.0.1] [--port 8000]  the service and the UI (http://127.0.0.1:8000/)
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+from pathlib import Path
+
+EXIT_OK, EXIT_SOME_FAILED, EXIT_USAGE, EXIT_ARTIFACTS = 0, 1, 2, 3
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+
+FIELDS = """\
+output, one JSON object per line and frame:
+  source                 the file, or frames.parquet#frame_id
+  frame_id               the frame id (parquet input), else null
+  p_blocked, ml_decision the classifier's p(blocked) and its decision (blocked if p ≥ 0.5, else free)
+  expected_accuracy      the performance predictor's calibrated P(the classifier is right on this frame)
+  suitable               expected_accuracy ≥ the analyzer's threshold
+  strategy, strategy_label, strategy_probability
+                         the predicted strategy (a cluster of the classifier's activations), its
+                         name and the predictor's probability
+  familiar, similar_count, historical_accuracy, similar_strategies, min_kl, kth_kl
+                         the memory bank's answer: how many stored experiences are similar (KL
+                         below the threshold), the classifier's accuracy on them, their strategies
+                         (name → count), the smallest and the k-th smallest KL
+  performance_conditions, strategy_conditions
+                         the features that drive each prediction most (|SHAP|): feature, name
+                         (the interpreter's labels), expression (high / low / typical at ±2σ),
+                         value, shap (log-odds) and effect (raises / lowers)
+  performance_shap, strategy_shap
+                         every feature's SHAP value, in the predictors' feature order
+  statements             the assessment in plain language
+  decision, reasons      the analyzer: "continue normal operation" or "manual override
+                         recommended", and why (unfamiliar, low expected performance)
+  topics                 the frame's topic distribution
+  timings_ms             per frame: classifier, encoder, similarity, assessment (predictors,
+                         SHAP, statements, analyzer) and total
+  truth                  parquet input: world, property, fault, fault_mode, blocked
+  error                  instead of the above when a frame cannot be assessed (exit code 1)
+
+exit codes: 0 every frame assessed; 1 some frames could not be (their lines carry "error");
+2 bad arguments or a path that does not exist; 3 the pipeline's artifacts are missing or
+incompatible (run dvc repro).
+"""
+
+
+def _inputs(paths: list[str]) -> list[tuple[str, Path]]:
+    out = []
+    for p in map(Path, paths):
+        if not p.exists():
+            raise FileNotFoundError(f"{p}: no such file or directory")
+        if p.is_dir():
+            files = sorted(f for f in p.iterdir() if f.suffix.lower() in IMAGE_SUFFIXES)
+            if not files:
+                raise FileNotFoundError(f"{p}: no .png or .jpg images in this directory")
+            out += [("image", f) for f in files]
+        elif p.suffix.lower() == ".parquet":
+            out.append(("parquet", p))
+        else:
+            out.append(("image", p))
+    return out
+
+
+def _emit(obj: dict) -> None:
+    sys.stdout.write(json.dumps(obj, allow_nan=False, default=float) + "\n")
+
+
+def cmd_assess(args) -> int:
+    import numpy as np
+
+    from stages import artifacts
+    from stages.encode.encoder import EncoderFileError
+    from stages.online.assessor import ImageError, OnlineAssessor, decode_image, frames_from_parquet
+
+    try:
+        inputs = _inputs(args.paths)
+    except FileNotFoundError as exc:
+        print(f"caml assess: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    try:
+        assessor = OnlineAssessor(Path(args.root), Path(args.store) if args.store else None)
+    except (artifacts.ArtifactError, EncoderFileError, FileNotFoundError) as exc:
+        print(f"caml assess: {exc}", file=sys.stderr)
+        return EXIT_ARTIFACTS
+    failed = 0
+    for kind, path in inputs:
+        if kind == "image":
+            try:
+                arr = decode_image(path.read_bytes(), assessor.image_size)
+                _emit({"source": str(path), **assessor.assess_images(arr[None])[0]})
+            except (ImageError, OSError) as exc:
+                failed += 1
+                _emit({"source": str(path), "error": str(exc)})
+            continue
+        try:
+            ids, pngs, truth = frames_from_parquet(path)
+        except Exception as exc:  # a malformed parquet: say so and go on with the next input
+            failed += 1
+            _emit({"source": str(path), "error": f"not an obstacle-frames Parquet file ({exc})"})
+            continue
+        for lo in range(0, len(ids), args.batch):
+            good, images = [], []
+            for i in range(lo, min(lo + args.batch, len(ids))):
+                try:
+                    images.append(decode_image(pngs[i], assessor.image_size))
+                    good.append(i)
+                except ImageError as exc:
+                    failed += 1
+                    _emit({"source": f"{path}#{ids[i]}", "frame_id": ids[i], "error": str(exc)})
+            if not good:
+                continue
+            for i, a in zip(good, assessor.assess_images(np.stack(images), [ids[i] for i in good])):
+                _emit({"source": f"{path}#{ids[i]}", **a, "truth": truth[i]})
+    return EXIT_SOME_FAILED if failed else EXIT_OK
+
+
+def cmd_serve(args) -> int:
+    import uvicorn
+
+    os.environ["CAML_ROOT"] = str(Path(args.root).resolve())
+    if args.store:
+        os.environ["CAML_STORE"] = str(Path(args.store).resolve())
+    uvicorn.run("stages.online.service:app_from_env", factory=True, host=args.host, port=args.port,
+                workers=args.workers, log_level="warning")
+    return EXIT_OK
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="caml", description="Competency-aware assessment of the obstacle classifier.")
+    sub = ap.add_subparsers(dest="command", required=True)
+    a = sub.add_parser("assess", help="assess frames; one JSON line per frame",
+                       formatter_class=argparse.RawDescriptionHelpFormatter, epilog=FIELDS)
+    a.add_argument("paths", nargs="+", help="PNG/JPEG images, directories of them, or obstacle-frames .parquet files")
+    a.add_argument("--root", default=".", help="the pipeline checkout whose data/ holds the artifacts (default .)")
+    a.add_argument("--store", default=None, help="the Element Ingester's SQLite store (default data/online/ingested.sqlite)")
+    a.add_argument("--batch", type=int, default=256, help="frames per batch for parquet input (default 256)")
+    a.set_defaults(func=cmd_assess)
+    s = sub.add_parser("serve", help="serve POST /assess, the Element Ingester and the Competency UI")
+    s.add_argument("--host", default="127.0.0.1", help="bind address (default 127.0.0.1: loopback only)")
+    s.add_argument("--port", type=int, default=8000)
+    s.add_argument("--workers", type=int, default=1, help="worker processes, each with its own loaded artifacts")
+    s.add_argument("--root", default=".")
+    s.add_argument("--store", default=None)
+    s.set_defaults(func=cmd_serve)
+    args = ap.parse_args(argv)
+    if getattr(args, "batch", 1) < 1:
+        ap.error("--batch must be ≥ 1")
+    return args.func(args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,144 @@
+"""``caml serve``: the competency assessment as a web service and the Competency UI (FastAPI).
+
+Routes: ``GET /`` (the UI, static files under /static), ``GET /health``, ``POST /assess`` (an image
+upload), ``POST /labels`` and ``POST /experiences`` (the Element Ingester), ``GET /gallery`` and
+``GET /gallery/{frame_id}.png`` (example frames of the recordings), OpenAPI docs at ``/docs``.
+A bad request is a 4xx with a message; only a broken deployment (missing artifacts) can give 5xx.
+"""
+from __future__ import annotations
+
+import os
+import threading
+from pathlib import Path
+
+import numpy as np
+from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.staticfiles import StaticFiles
+from pydantic import BaseModel, Field
+
+from stages.online.assessor import MAX_UPLOAD_BYTES, ImageError, OnlineAssessor, decode_image
+from stages.online.store import StoreError
+
+STATIC = Path(__file__).parent / "static"
+GALLERY_FRAMES = Path("data/simulate/obstacle_frames.parquet")
+GALLERY_ROLES = Path("data/predict/obstacle_assessments.parquet")
+ACCEPTED_TYPES = {"image/png", "image/jpeg", "application/octet-stream"}
+
+
+class LabelIn(BaseModel):
+    target: str = Field(pattern="^(topic|experience)$", description="'topic' or 'experience'")
+    target_id: int = Field(ge=0, description="topic index, or the stored experience's frame id / store id")
+    label: str = Field(min_length=1, max_length=80)
+
+
+def gallery_examples(root: Path, per_group: int = 6, seed: int = 0) -> list[dict]:
+    """A fixed, seeded set of reporting frames: held-out train world, test world and faults."""
+    import pyarrow.parquet as pq
+
+    roles_path, frames_path = root / GALLERY_ROLES, root / GALLERY_FRAMES
+    if not roles_path.exists() or not frames_path.exists():
+        return []
+    roles = pq.read_table(roles_path, columns=["frame_id", "role", "property", "correct"]).to_pandas()
+    frames = pq.read_table(frames_path, columns=["frame_id", "world", "fault_mode", "blocked"]).to_pandas()
+    df = roles.merge(frames, on="frame_id")
+    rng = np.random.default_rng(seed)
+    out = []
+    for role, title in (("holdout", "train world"), ("test", "test world"), ("fault", "sensor fault")):
+        g = df[df["role"] == role]
+        for i in np.sort(rng.choice(len(g), min(per_group, len(g)), replace=False)) if len(g) else []:
+            r = g.iloc[int(i)]
+            out.append({"frame_id": int(r.frame_id), "group": title, "property": r.property,
+                        "fault_mode": r.fault_mode, "truth": "blocked" if r.blocked else "free"})
+    return out
+
+
+def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
+    """The app around one loaded assessor (one per worker process)."""
+    app = FastAPI(title="CAML competency assessment", version="1.0",
+                  description="One camera frame in, the competency assessment of the obstacle classifier out.")
+    lock = threading.Lock()     # the assessor's torch model and bank refresh are not re-entrant
+    examples = gallery_examples(root)
+    example_ids = {e["frame_id"] for e in examples}
+    png_cache: dict[int, bytes] = {}
+
+    @app.exception_handler(RequestValidationError)
+    async def _validation(request: Request, exc: RequestValidationError):
+        # loc/msg/type only: an error's ctx can hold an exception object and its input the raw upload,
+        # neither JSON-serialisable (a 500 from the handler itself) nor worth echoing back
+        detail = [{"loc": [x if isinstance(x, (int, str)) else str(x) for x in e.get("loc", ())],
+                   "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))} for e in exc.errors()[:5]]
+        return JSONResponse(status_code=422, content={"error": "invalid request", "detail": detail})
+
+    async def _read_image(upload: UploadFile) -> np.ndarray:
+        ctype = (upload.content_type or "application/octet-stream").split(";")[0].strip().lower()
+        if ctype not in ACCEPTED_TYPES:
+            raise HTTPException(415, f"content type {ctype!r}: send image/png or image/jpeg")
+        data = await upload.read(MAX_UPLOAD_BYTES + 1)
+        try:
+            return decode_image(data, assessor.image_size)
+        except ImageError as exc:
+            raise HTTPException(413 if "limit" in str(exc) else 422, str(exc)) from None
+
+    @app.get("/health")
+    def health() -> dict:
+        return {"status": "ok", "encoder_version": assessor.encoder_version,
+                "stored_experiences": int(len(assessor.bank)), "ingested": assessor.n_ingested}
+
+    @app.post("/assess")
+    async def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame")) -> dict:
+        arr = await _read_image(image)
+        with lock:
+            return assessor.assess_images(arr[None])[0]
+
+    @app.post("/labels")
+    def labels(body: LabelIn) -> dict:
+        n_topics = assessor.encoder.n_topics
+        if body.target == "topic" and body.target_id >= n_topics:
+            raise HTTPException(422, f"topic {body.target_id} does not exist (0…{n_topics - 1})")
+        try:
+            with lock:
+                label_id = assessor.store.add_label(body.target, body.target_id, body.label)
+        except StoreError as exc:
+            raise HTTPException(422, str(exc)) from None
+        return {"id": label_id, **body.model_dump()}
+
+    @app.post("/experiences")
+    async def experiences(image: UploadFile = File(...), correct: bool = Form(...), note: str = Form("")) -> dict:
+        arr = await _read_image(image)
+        with lock:
+            exp_id = assessor.ingest(arr, correct, note)
+            stored = int(len(assessor.bank))
+        return {"id": exp_id, "stored_experiences": stored}
+
+    @app.get("/gallery")
+    def gallery() -> list[dict]:
+        return examples
+
+    @app.get("/gallery/{frame_id}.png")
+    def gallery_png(frame_id: int) -> Response:
+        if frame_id not in example_ids:
+            raise HTTPException(404, f"frame {frame_id} is not in the gallery")
+        if frame_id not in png_cache:
+            import pyarrow.parquet as pq
+
+            t = pq.read_table(root / GALLERY_FRAMES, columns=["frame_id", "png"],
+                              filters=[("frame_id", "=", frame_id)])
+            png_cache[frame_id] = t.column("png")[0].as_py()
+        return Response(png_cache[frame_id], media_type="image/png")
+
+    @app.get("/")
+    def index() -> FileResponse:
+        return FileResponse(STATIC / "index.html")
+
+    if STATIC.exists():
+        app.mount("/static", StaticFiles(directory=STATIC), name="static")
+    return app
+
+
+def app_from_env() -> FastAPI:
+    """uvicorn's factory for ``--workers`` > 1: each worker loads its own assessor."""
+    root = Path(os.environ.get("CAML_ROOT", "."))
+    store = os.environ.get("CAML_STORE")
+    return create_app(OnlineAssessor(root, Path(store) if store else None), root)

@@ -1,0 +1,83 @@
+"""The online assessment against the offline stages, on the tiny pipeline's artifacts.
+
+Parity: for every recorded frame, ``OnlineAssessor`` (PNG bytes in, as the service and the CLI get
+them) gives the stage's topics, familiarity, predictions and decision. The CLI's contract: one JSON
+line per frame and the documented exit codes.
+"""
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pyarrow.parquet as pq
+import pytest
+
+from stages.encode.bank import topic_matrix
+from stages.online.assessor import OnlineAssessor, decode_image, frames_from_parquet
+
+pytestmark = pytest.mark.slow
+
+
+@pytest.fixture(scope="module")
+def assessor(tiny_obstacle_repo, tmp_path_factory):
+    return OnlineAssessor(tiny_obstacle_repo, tmp_path_factory.mktemp("store") / "ingested.sqlite")
+
+
+def test_online_assessment_equals_the_stage_outputs(tiny_obstacle_repo, assessor):
+    root = tiny_obstacle_repo
+    ids, pngs, truth = frames_from_parquet(root / "data/simulate/obstacle_frames.parquet")
+    paths = pq.read_table(root / "data/simulate/obstacle_frames.parquet", columns=["path"]).column("path").to_pylist()
+    images = np.stack([decode_image(p, assessor.image_size) for p in pngs])
+    # offline, a frame never counts its own path as experience: the same here
+    online = assessor.assess_images(images, ids, own_paths=[f"{t['world']}/{p}" for t, p in zip(truth, paths)])
+
+    topics = topic_matrix(pq.read_table(root / "data/encode/obstacle_topics.parquet", columns=["topics"]))
+    fam = pq.read_table(root / "data/encode/obstacle_familiarity.parquet").to_pandas()
+    offline = pq.read_table(root / "data/predict/obstacle_assessments.parquet").to_pandas()
+    assert [o["frame_id"] for o in online] == offline["frame_id"].tolist() == ids
+    np.testing.assert_array_equal(np.asarray([o["topics"] for o in online], np.float32), topics)
+    assert [o["similar_count"] for o in online] == fam["similar_count"].tolist()
+    assert [o["strategy"] for o in online] == offline["predicted_strategy"].tolist()
+    assert [o["decision"] for o in online] == offline["decision"].tolist()
+    np.testing.assert_allclose([o["expected_accuracy"] for o in online], offline["expected_accuracy"], atol=1e-6)
+    np.testing.assert_allclose([o["p_blocked"] for o in online],
+                               pq.read_table(root / "data/record/obstacle_activations.parquet",
+                                             columns=["p_blocked"]).column("p_blocked").to_numpy(), atol=1e-6)
+    assert [list(o["statements"]) for o in online] == offline["statements"].map(list).tolist()
+
+
+def _cli(root, *args):
+    return subprocess.run([sys.executable, "-m", "stages.online.cli", "assess", "--root", str(root),
+                           "--store", str(root / "cli-store.sqlite"), *map(str, args)],
+                          capture_output=True, text=True, timeout=600)
+
+
+def test_cli_assesses_a_parquet_an_image_and_reports_bad_inputs(tiny_obstacle_repo, tmp_path):
+    root = tiny_obstacle_repo
+    frames = root / "data/simulate/obstacle_frames.parquet"
+    proc = _cli(root, frames)
+    assert proc.returncode == 0, proc.stderr
+    lines = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert len(lines) == pq.ParquetFile(frames).metadata.num_rows
+    first = lines[0]
+    for key in ("p_blocked", "ml_decision", "expected_accuracy", "strategy_label", "similar_count",
+                "performance_conditions", "statements", "decision", "timings_ms", "truth"):
+        assert key in first, key
+    assert set(first["timings_ms"]) == {"classifier", "encoder", "similarity", "assessment", "total"}
+
+    ids, pngs, _ = frames_from_parquet(frames)
+    good = tmp_path / "frame.png"
+    good.write_bytes(pngs[0])
+    bad = tmp_path / "broken.png"
+    bad.write_bytes(pngs[0][:40])
+    proc = _cli(root, good, bad)
+    assert proc.returncode == 1
+    out = [json.loads(line) for line in proc.stdout.splitlines()]
+    assert out[0]["decision"] == lines[0]["decision"] and "error" not in out[0]
+    assert "error" in out[1] and "decodable" in out[1]["error"]
+    assert _cli(root, tmp_path / "missing.png").returncode == 2
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    assert _cli(tmp_path, good).returncode == 3          # no artifacts under this root
