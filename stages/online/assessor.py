@@ -117,6 +117,9 @@ class OnlineAssessor:
         self.store = ExperienceStore(root / STORE if store_path is None else store_path)
         self._store_version = None
         self._refresh()
+        # One throwaway frame: the first call pays for lazy set-up (ORB, the HDP, SHAP's first
+        # tree walk: ~0.5 s), which should not land on the first user's request or its timings.
+        self.assess_images(np.zeros((1, self.image_size, self.image_size, 3), np.uint8))
 
     # -- the bank: the pipeline's plus the ingested ---------------------------------------------
     def _refresh(self) -> None:
