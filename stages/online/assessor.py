@@ -72,7 +72,7 @@ def decode_image(data: bytes, size: int, max_bytes: int = MAX_UPLOAD_BYTES, max_
     except Image.DecompressionBombError:   # Pillow's own pixel cap, checked at open (not an OSError)
         raise ImageError(f"image exceeds the {max_pixels}-pixel limit (declared size too large)") from None
     except (UnidentifiedImageError, OSError, SyntaxError, ValueError) as exc:
-        raise ImageError(f"not a decodable PNG or JPEG image ({exc})") from None
+        raise ImageError(f"not a decodable PNG or JPEG image ({type(exc).__name__})") from None
     if arr.shape != (size, size, 3):
         raise ImageError(f"decoded image has shape {arr.shape}, expected ({size}, {size}, 3)")
     return np.ascontiguousarray(arr)
@@ -197,6 +197,8 @@ class OnlineAssessor:
                 "similar_strategies": {model.strategy_names.get(s, str(s)): int(c)
                                        for s, c in enumerate(counts) if c > 0},
                 "min_kl": float(fam.min_kl[i]), "kth_kl": float(fam.kth_kl[i]),
+                "thresholds": {"min_similar": model.thresholds.min_similar,
+                               "min_expected_accuracy": model.thresholds.min_expected_accuracy},
                 "topics": [float(x) for x in topics[i]],
                 "timings_ms": {k: round(1000 * v / n, 3) for k, v in per.items()}
                 | {"total": round(1000 * sum(per.values()) / n, 3)},

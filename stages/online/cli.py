@@ -41,6 +41,7 @@ output, one JSON object per line and frame:
   timings_ms             per frame: classifier, encoder, similarity, assessment (predictors,
                          SHAP, statements, analyzer) and total
   truth                  parquet input: world, property, fault, fault_mode, blocked
+  thresholds             the analyzer's min_similar and min_expected_accuracy
   error                  instead of the above when a frame cannot be assessed (exit code 1)
 
 exit codes: 0 every frame assessed; 1 some frames could not be (their lines carry "error");
