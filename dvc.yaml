@@ -29,6 +29,8 @@ stages:
         - stages/train/ddpg.py
         - stages/train/pursuit_policy.py
         - stages/record/rollout.py
+        - stages/simulate/baselines.py
+        - stages/simulate/render.py
         - stages/simulate/env.py
         - stages/simulate/games.py
         - stages/simulate/tracker.py
@@ -61,6 +63,8 @@ stages:
       - stages/record/rollout.py
       - stages/record/results.py
       - stages/simulate/baselines.py
+      - stages/simulate/env.py
+      - stages/simulate/render.py
       - stages/simulate/games.py
       - stages/simulate/tracker.py
       - stages/simulate/dynamics.py
@@ -169,6 +173,7 @@ stages:
       - stages/encode/interpreter.py
       - stages/encode/bank.py
       - stages/encode/figures.py
+      - stages/encode/npz.py
       - stages/record/recording.py
       - stages/record/obstacles.py
       - stages/record/hooks.py
