@@ -1,5 +1,7 @@
 # The CAML pipeline. Each stage: the code it runs and imports (deps), its whole params section(s),
 # its outputs under data/<stage>/, its metrics (committed to git: cache false) and plots.
+# Wall-clock timings (data/<stage>/*_timings.json) are written beside the outputs but are not outputs:
+# they differ between identical runs, and identical runs must lock identical hashes.
 # stages/params.py is not a dep: it is the schema of params.yaml, which lists every value, and
 # DVC tracks each stage's params sections itself; listing it would rerun every stage on any edit.
 stages:
@@ -192,7 +194,6 @@ stages:
       - data/encode/obstacle_memory_bank.parquet
       - data/encode/obstacle_familiarity.parquet
       - data/encode/obstacle_topic_labels.parquet
-      - data/encode/obstacle_timings.json
     metrics:
       - metrics/encode_obstacles.json:
           cache: false
@@ -229,7 +230,6 @@ stages:
       - data/cluster/obstacle_clusterer.joblib
       - data/cluster/obstacle_memory_bank.parquet
       - data/cluster/obstacle_gallery
-      - data/cluster/obstacle_timings.json
     metrics:
       - metrics/cluster_obstacles.json:
           cache: false
@@ -280,7 +280,6 @@ stages:
       - data/predict/obstacle_assessments.parquet
       - data/predict/obstacle_shap.parquet
       - data/predict/obstacle_models
-      - data/predict/obstacle_timings.json
     metrics:
       - metrics/predict_obstacles.json:
           cache: false

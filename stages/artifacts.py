@@ -160,6 +160,17 @@ def read_params(path: Path) -> Any:
     return json.loads(meta.get(b"caml.params", b"null"))
 
 
+def save_torch(obj: Any, path: Path) -> Path:
+    """``torch.save`` atomically. Through a file object: saved to a path, torch names the archive's
+    inner folder after the (random) temp file, so identical runs would give different bytes."""
+    import torch
+
+    with atomic_path(Path(path), suffix=".pt") as tmp:
+        with open(tmp, "wb") as fh:
+            torch.save(obj, fh)
+    return Path(path)
+
+
 def write_json(obj: Any, path: Path) -> Path:
     """Write JSON atomically (metrics, plot series)."""
     with atomic_path(Path(path)) as tmp:

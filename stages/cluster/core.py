@@ -7,11 +7,15 @@ as plain arrays. Imports no front end, so importing it pulls in no simulator or 
 """
 from __future__ import annotations
 
+import copy
+from pathlib import Path
 from typing import Iterable, Sequence
 
+import joblib
 import numpy as np
 import pandas as pd
 
+from stages import artifacts
 from stages.cluster.embedding import BehaviourEmbedding
 from stages.cluster.strategies import StrategyClusterer
 from stages.params import EmbeddingParams, KChoiceParams
@@ -28,6 +32,18 @@ def make_clusterer(embedding: EmbeddingParams, k: KChoiceParams, seed: int) -> S
                              k_max=k.k_max, elbow_tolerance=k.elbow_tolerance,
                              homogeneity_tolerance=k.homogeneity_tolerance, n_clusters=k.force_k or None,
                              n_init=k.n_init, max_iter=k.max_iter, random_state=seed)
+
+
+def save_clusterer(clusterer: StrategyClusterer, path: Path) -> Path:
+    """The fitted clusterer in joblib (scikit-learn's own format), written atomically, without its
+    wall-clock ``timings_``. Identical fits still differ by a few bytes: the numba kernels of UMAP's
+    nearest-neighbour index pickle with per-process ids (the determinism test compares the loaded
+    clusterers instead)."""
+    clean = copy.copy(clusterer)
+    clean.__dict__.pop("timings_", None)
+    with artifacts.atomic_path(Path(path), suffix=".joblib") as tmp:
+        joblib.dump(clean, tmp)
+    return Path(path)
 
 
 def make_embedder(embedding: EmbeddingParams, seed: int, n_features: int | None = None) -> BehaviourEmbedding:

@@ -21,7 +21,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-import joblib
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -201,8 +200,7 @@ def main() -> None:
                           "strategy_label": [names[int(k)] for k in s], "correct": correct.astype(bool)})
     run_meta = {"cluster": to_dict(params)}
     artifacts.write(pa.Table.from_pandas(frame, preserve_index=False), STRATEGIES, STRATEGIES_SCHEMA, run_meta)
-    with artifacts.atomic_path(CLUSTERER, suffix=".joblib") as tmp:
-        joblib.dump(c, tmp)
+    core.save_clusterer(c, CLUSTERER)
     bank_path = artifacts.artifact_path(BANK_IN)
     import pyarrow.parquet as pq
 

@@ -6,7 +6,8 @@ game), data/record/pursuit_games.parquet and data/record/pursuit_steps.parquet (
 data/cluster/pursuit_strategies.parquet, data/cluster/pursuit_commitment.parquet,
 data/cluster/pursuit_clusterer.joblib (the fitted :class:`~stages.cluster.strategies.StrategyClusterer`,
 joblib being scikit-learn's own persistence format), data/cluster/pursuit_gallery/ (one folder per
-strategy), metrics/cluster_pursuit.json and plots/cluster_pursuit/ (CSV series and Figures 17–21, 23–25).
+strategy), data/cluster/pursuit_timings.json (wall-clock seconds, kept out of the metrics),
+metrics/cluster_pursuit.json and plots/cluster_pursuit/ (CSV series and Figures 17–21, 23–25).
 """
 from __future__ import annotations
 
@@ -16,7 +17,6 @@ import time
 from pathlib import Path
 from typing import Iterator
 
-import joblib
 import numpy as np
 import pandas as pd
 import pyarrow as pa
@@ -24,7 +24,7 @@ import pyarrow.parquet as pq
 from tqdm import tqdm
 
 from stages import artifacts
-from stages.cluster import figures, pursuit_figures
+from stages.cluster import core, figures, pursuit_figures
 from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
@@ -38,6 +38,7 @@ OUT = artifacts.DATA_DIR / "cluster"
 PLOTS = artifacts.PLOTS_DIR / "cluster_pursuit"
 GALLERY = OUT / "pursuit_gallery"
 CLUSTERER = OUT / "pursuit_clusterer.joblib"
+TIMINGS = OUT / "pursuit_timings.json"
 TRACK_COLUMNS = ["game_id", "step", "pursuer_x", "pursuer_y", "pursuer_vx", "pursuer_vy", "target_vx", "target_vy",
                  "accel", "dphi"]
 
@@ -152,14 +153,14 @@ def main() -> None:
     log.info("behaviours %.1f s, commitment %.1f s", timings["behaviour_assembly_s"], timings["commitment_s"])
 
     result = introspect(behaviours, actions, games, tracks, com_ids, curves, params)
-    result.metrics["timings_s"].update({k: round(v, 2) for k, v in timings.items()})
+    # wall-clock figures go to their own file, not the metrics: a metrics diff shows only results
+    timings = {k: round(v, 2) for k, v in {**result.timings, **timings}.items()}
 
     artifacts.write(pa.Table.from_pandas(result.strategies, preserve_index=False), "cluster/pursuit_strategies",
                     STRATEGIES_SCHEMA, meta)
     artifacts.write(pa.Table.from_pandas(result.commitment, preserve_index=False).select(COMMITMENT_SCHEMA.arrow.names),
                     "cluster/pursuit_commitment", COMMITMENT_SCHEMA, meta)
-    with artifacts.atomic_path(CLUSTERER, suffix=".joblib") as tmp:
-        joblib.dump(result.clusterer, tmp)
+    core.save_clusterer(result.clusterer, CLUSTERER)
 
     frame = (result.strategies[["game_id", "strategy", "outcome"]]
              .merge(result.commitment[["game_id", "commitment"]], on="game_id"))
@@ -193,11 +194,11 @@ def main() -> None:
     t = time.perf_counter()
     picks = gallery_picks(s, params.gallery_per_strategy, params.seed)
     n_images = write_gallery(picks, dict(zip(summary["strategy"], summary["label"])), games, params.policy, game)
-    result.metrics["timings_s"]["gallery_s"] = round(time.perf_counter() - t, 2)
+    timings["gallery_s"] = round(time.perf_counter() - t, 2)
     result.metrics["gallery_images"] = n_images
     artifacts.write_metrics("cluster_pursuit", result.metrics)
-    log.info("k = %d; %d gallery images; timings %s", result.clusterer.n_clusters_, n_images,
-             result.metrics["timings_s"])
+    artifacts.write_json(timings, TIMINGS)
+    log.info("k = %d; %d gallery images; timings %s", result.clusterer.n_clusters_, n_images, timings)
 
 
 if __name__ == "__main__":

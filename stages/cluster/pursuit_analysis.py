@@ -170,7 +170,6 @@ def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
                                       if (frame["outcome"] == o).any() else None) for o in OUTCOMES},
             "mann_whitney": mw,
         },
-        "timings_s": {k: round(v, 2) for k, v in timings.items()},
     }
     log.info("k = %d; k-NN outcome accuracy: behaviours %s, actions %s; %d strategies with ≥ 95 %% wins",
              clusterer.n_clusters_, sep_b["knn_accuracy"], sep_a["knn_accuracy"], len(pure))

@@ -156,7 +156,8 @@ class OnlineAssessor:
     def encode(self, images: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Topic layouts and frame topics, rounded to float32 as the pipeline stores them."""
         layout = self.encoder.transform(list(images)).astype(np.float32).astype(np.float64)
-        return layout, self.encoder.frame_topics(layout)
+        # the topics too: the predictors' trees split on them, and offline they come from float32 Parquet
+        return layout, self.encoder.frame_topics(layout).astype(np.float32).astype(np.float64)
 
     def assess_images(self, images: np.ndarray, frame_ids: list | None = None,
                       own_paths: list[str] | None = None) -> list[dict]:

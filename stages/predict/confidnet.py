@@ -20,7 +20,7 @@ from sklearn.base import BaseEstimator
 from sklearn.utils.validation import check_array, check_consistent_length, check_is_fitted
 from torch import nn
 
-from stages.artifacts import atomic_path
+from stages.artifacts import save_torch
 from stages.predict.risk import as_correct, as_scores
 
 
@@ -179,10 +179,8 @@ class ConfidNet(BaseEstimator):
         return net
 
     def save(self, path: Path) -> Path:
-        """Write :meth:`to_state` with ``torch.save``, atomically."""
-        with atomic_path(Path(path), suffix=".pt") as tmp:
-            torch.save(self.to_state(), tmp)
-        return Path(path)
+        """Write :meth:`to_state` with ``torch.save``, atomically and byte-reproducibly."""
+        return save_torch(self.to_state(), path)
 
     @classmethod
     def load(cls, path: Path) -> ConfidNet:

@@ -79,7 +79,14 @@ def beeswarm(values: np.ndarray, X: np.ndarray, names: list[str], title: str, ma
     import shap
 
     expl = shap.Explanation(values=np.asarray(values), data=np.asarray(X), feature_names=names)
-    shap.plots.beeswarm(expl, max_display=max_display, show=False, plot_size=(8, 0.4 * max_display + 1.5))
+    # shap shuffles the points' drawing order with numpy's global generator: seed it, so identical
+    # runs draw identical PNGs, and give the caller its state back
+    state = np.random.get_state()
+    np.random.seed(0)
+    try:
+        shap.plots.beeswarm(expl, max_display=max_display, show=False, plot_size=(8, 0.4 * max_display + 1.5))
+    finally:
+        np.random.set_state(state)
     fig = plt.gcf()
     fig.suptitle(title, fontsize=9)
     return fig

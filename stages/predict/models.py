@@ -216,8 +216,7 @@ class Predictor:
                   "feature_names": list(self.feature_names), "classes": [_plain(c) for c in self.classes],
                   "calibration": vars(self.calibration), "info": self.info, "model_file": path.name}
         if self.kind == "mlp":
-            with artifacts.atomic_path(path, suffix=".pt") as tmp:
-                torch.save(self.model.state(), tmp)
+            artifacts.save_torch(self.model.state(), path)
         else:
             with artifacts.atomic_path(path, suffix=".joblib") as tmp:
                 joblib.dump(self.model, tmp)

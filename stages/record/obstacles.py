@@ -119,9 +119,11 @@ def main() -> None:
         "activation_dtype": params.activation_dtype,
         "activation_zero_share": round(float(np.mean(zero_share)), 4),
         "activations_file_mb": round(artifacts.artifact_path(ACTIVATIONS).stat().st_size / 2**20, 1),
-        "inference_images_per_second": round(len(meta) / seconds, 1),
     }
     artifacts.write_metrics("record_obstacles", metrics)
+    # wall-clock figures beside the recording, not in the metrics
+    artifacts.write_json({"seconds": round(seconds, 1), "inference_images_per_second": round(len(meta) / seconds, 1)},
+                         artifacts.DATA_DIR / "record" / "obstacle_timings.json")
 
 
 if __name__ == "__main__":

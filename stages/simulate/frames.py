@@ -73,10 +73,14 @@ class FrameStats:
                 "label_share": {k: round(v / n, 4) for k, v in sorted(self.labels[w].items())},
                 "nearest_kind_share": {k: round(v / n, 4) for k, v in sorted(self.kinds[w].items())},
             }
-        total = sum(self.frames.values())
-        out["frames"] = total
-        out["frames_per_second"] = round(total / self.seconds, 1) if self.seconds else 0.0
+        out["frames"] = sum(self.frames.values())
         return out
+
+    def timings(self) -> dict:
+        """Wall-clock figures, kept out of the metrics (identical runs must give identical metrics)."""
+        total = sum(self.frames.values())
+        return {"seconds": round(self.seconds, 1),
+                "frames_per_second": round(total / self.seconds, 1) if self.seconds else 0.0}
 
 
 def _frame_rng(seed: int, world: str, path: int, step: int) -> np.random.Generator:

@@ -30,6 +30,7 @@ def main() -> None:
     metrics["frames_file_mb"] = round(artifacts.artifact_path(FRAMES).stat().st_size / 2**20, 1)
     metrics["image_size"] = params.image_size
     artifacts.write_metrics("simulate_obstacles", metrics)
+    artifacts.write_json(stats.timings(), artifacts.DATA_DIR / "simulate" / "obstacle_timings.json")
 
 
 if __name__ == "__main__":

@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from stages.artifacts import atomic_path
+from stages.artifacts import save_torch
 from stages.params import ObstacleTrainParams
 
 log = logging.getLogger(__name__)
@@ -75,9 +75,7 @@ def build_model(image_size: int, params: ObstacleTrainParams) -> ObstacleNet:
 
 def save_model(model: ObstacleNet, path: Path) -> Path:
     """Write ``{"config", "state_dict"}`` atomically (torch's own format, tensors and plain data only)."""
-    with atomic_path(Path(path), suffix=".pt") as tmp:
-        torch.save({"config": model.config, "state_dict": model.state_dict()}, tmp)
-    return Path(path)
+    return save_torch({"config": model.config, "state_dict": model.state_dict()}, path)
 
 
 def load_model(path: Path) -> ObstacleNet:

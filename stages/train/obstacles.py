@@ -18,6 +18,7 @@ from stages.train.classifier import (accuracy, load_frames, predict_proba, save_
 FRAMES = "simulate/obstacle_frames"
 MODEL = artifacts.DATA_DIR / "train" / "obstacle_classifier.pt"
 LIVE_DIR = "dvclive/train_obstacles"
+TIMINGS = artifacts.DATA_DIR / "train" / "obstacle_timings.json"
 
 
 def main() -> None:
@@ -41,8 +42,10 @@ def main() -> None:
     save_model(result.model, MODEL)
 
     metrics = {"frames": {"fit": int(split.fit.sum()), "val": int(split.val.sum()), "test": int(split.test.sum())},
-               "steps": result.steps, "train_seconds": round(result.seconds, 1),
-               "train_images_per_second": round(result.images_per_second, 1)}
+               "steps": result.steps}
+    # wall-clock figures beside the model, not in the metrics (a metrics diff shows only results)
+    artifacts.write_json({"train_seconds": round(result.seconds, 1),
+                          "train_images_per_second": round(result.images_per_second, 1)}, TIMINGS)
     for name, mask in (("fit", split.fit), ("val", split.val), ("test", split.test)):
         p = predict_proba(result.model, frames.images[mask], params.eval_batch_size)
         metrics[f"{name}_accuracy"] = accuracy(p, frames.blocked[mask])

@@ -49,10 +49,12 @@ def main() -> None:
     artifacts.write_csv(pd.DataFrame(history.rows), live_dir / "validation.csv")
     last = history.rows[-1]
     artifacts.write_metrics(f"train_pursuit_{variant}", {
-        "steps": last["step"], "updates": last["updates"], "train_minutes": last["wall_min"],
+        "steps": last["step"], "updates": last["updates"],
         "best_val_capture_rate": history.best_capture_rate, "best_step": history.best_step,
         "final_val_capture_rate": last["val_capture_rate"], "val_games": params.eval_games,
     })
+    artifacts.write_json({"train_minutes": last["wall_min"]},          # wall clock: not a metric
+                         artifacts.DATA_DIR / "train" / f"pursuit_{variant}_timings.json")
     log.info("saved %s (best validation capture rate %.3f at step %d)", path, history.best_capture_rate,
              history.best_step)
 
