@@ -1,0 +1,283 @@
+"""Benchmark of the online competency assessment at the default params (prints figures; asserts nothing).
+
+* latency per component, one frame at a time on one core: classifier forward, encoder (ORB + words,
+  HDP inference), similarity, predictors (strategy + performance probability), SHAP (both),
+  statements + analyzer, and the competency assessment's total (everything but the classifier);
+  p50 and p99 over ``--frames`` frames against 1k, 10k and 100k stored experiences (the stage's bank,
+  subsampled, or replicated with seeded jitter renormalised per block past its own size);
+* requests/s of the real service (``caml serve --workers 2``) under 8 concurrent clients;
+* ``--parity``: the online assessment of every recorded frame against the offline stages' outputs.
+
+The components are the very functions :class:`stages.online.assessor.OnlineAssessor` and
+:func:`stages.predict.assess.assess_batch` call, in their order. Uses the pipeline's artifacts under
+``--root`` (``dvc repro predict_obstacles`` first); waits for them while they are being regenerated.
+
+    python -m benchmarks.online [--frames 300] [--service-seconds 20] [--parity]
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+import torch  # noqa: E402
+from threadpoolctl import threadpool_limits  # noqa: E402
+
+from stages.encode import similarity  # noqa: E402
+from stages.encode.bank import topic_matrix  # noqa: E402
+from stages.online.assessor import OnlineAssessor, decode_image  # noqa: E402
+from stages.predict import assess, features  # noqa: E402
+from stages.predict.explain import conditions  # noqa: E402
+
+FRAMES = Path("data/simulate/obstacle_frames.parquet")
+ASSESSMENTS = Path("data/predict/obstacle_assessments.parquet")
+TOPICS = Path("data/encode/obstacle_topics.parquet")
+BANK_SIZES = (1_000, 10_000, 100_000)
+COMPONENTS = ("classifier", "orb_words", "hdp", "similarity", "predictors", "shap", "statements")
+LABELS = {"classifier": "classifier forward", "orb_words": "encoder: ORB + words", "hdp": "encoder: HDP inference",
+          "similarity": "similarity", "predictors": "predictors (strategy + performance)",
+          "shap": "SHAP (both)", "statements": "statements + analyzer",
+          "total": "**competency assessment** (all but the classifier)"}
+
+
+# -- loading -----------------------------------------------------------------------------------
+def load_assessor(root: Path, store: Path, wait_s: float) -> OnlineAssessor:
+    """The assessor of ``root``'s artifacts; retried while they are being regenerated."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        try:
+            return OnlineAssessor(root, store)
+        except Exception as exc:  # noqa: BLE001 — a half-written artifact can fail in many ways
+            if time.monotonic() > deadline:
+                raise
+            print(f"artifacts not loadable yet ({type(exc).__name__}: {str(exc)[:160]}); retrying in 30 s",
+                  file=sys.stderr)
+            time.sleep(30)
+
+
+def sample_frames(root: Path, n: int, size: int, seed: int = 1) -> list[np.ndarray]:
+    t = pq.read_table(root / FRAMES, columns=["png"])
+    idx = np.sort(np.random.default_rng(seed).choice(t.num_rows, min(n, t.num_rows), replace=False))
+    return [decode_image(t.column("png")[int(i)].as_py(), size) for i in idx]
+
+
+def bank_of_size(base: np.ndarray, correct: np.ndarray, strategy: np.ndarray, size: int, a: OnlineAssessor,
+                 seed: int = 0) -> tuple[similarity.Bank, np.ndarray, np.ndarray]:
+    """``size`` stored layouts: a seeded subset of the stage's bank, or its replicas with ±10 % jitter
+    renormalised per block (the first copy exact), and the stored outcomes and strategies."""
+    rng = np.random.default_rng(seed)
+    n = len(base)
+    if size <= n:
+        idx = np.sort(rng.choice(n, size, replace=False))
+        layout, ok, strat = base[idx], correct[idx], strategy[idx]
+    else:
+        reps = int(np.ceil(size / n))
+        layout = np.concatenate([base] * reps)[:size].copy()
+        layout[n:] *= rng.uniform(0.9, 1.1, layout[n:].shape)
+        blocks = layout.reshape(size, a.encoder.blocks, -1)
+        layout = (blocks / blocks.sum(axis=2, keepdims=True)).reshape(size, -1)
+        ok, strat = np.resize(correct, size), np.resize(strategy, size)
+    return similarity.Bank.from_topics(layout, a.eps, None, a.encoder.blocks, a.floor), ok, strat
+
+
+# -- latency -----------------------------------------------------------------------------------
+def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: np.ndarray,
+               strat: np.ndarray) -> tuple[dict, str]:
+    """One frame through the assessor's steps, each timed (seconds); returns the times and the decision."""
+    model = a.model
+    t = {}
+    t0 = time.perf_counter()
+    p_blocked, _ = a.classify(image[None])
+    t1 = time.perf_counter()
+    doc = a.encoder.front_end.tokens(image)
+    t2 = time.perf_counter()
+    layout = a.encoder.layout([doc]).astype(np.float32).astype(np.float64)
+    topics = a.encoder.frame_topics(layout).astype(np.float32).astype(np.float64)   # as OnlineAssessor.encode
+    t3 = time.perf_counter()
+    fam = similarity.familiarity(layout, bank, ok, a.threshold, None, strategies=strat,
+                                 n_strategies=a.n_strategies, kth=a.kth)
+    t4 = time.perf_counter()
+    p = p_blocked.astype(np.float64)
+    xs = features.build(model.strategy_features, topics, p, n_topics=model.n_topics)
+    xp = features.build(model.performance_features, topics, p, fam.similar_count, fam.historical_accuracy,
+                        model.prior_accuracy, n_topics=model.n_topics)
+    sp = model.strategy.proba(xs)
+    s_idx = np.argmax(sp, axis=1)
+    strategy = int(np.asarray(model.strategy.classes)[s_idx][0])
+    expected = float(model.performance.calibrated(xp)[0])
+    t5 = time.perf_counter()
+    shap_s = model.strategy_explainer.values(xs, s_idx)
+    shap_p = model.performance_explainer.values(xp)
+    t6 = time.perf_counter()
+    expr_t = model.topic_stats.levels(topics)
+    expr_s, expr_p = (np.hstack([expr_t, np.zeros((1, w - topics.shape[1]), np.int8)]) for w in (xs.shape[1], xp.shape[1]))
+    th = model.thresholds
+    count, hist = int(fam.similar_count[0]), float(fam.historical_accuracy[0])
+    familiar = count >= th.min_similar
+    decision, reasons = assess.decide(familiar, expected, th)
+    d = {"familiar": familiar, "similar_count": count, "historical_accuracy": hist if np.isfinite(hist) else None,
+         "expected_accuracy": expected, "suitable": expected >= th.min_expected_accuracy, "strategy": strategy,
+         "strategy_label": model.strategy_names[strategy], "strategy_probability": float(sp[0, s_idx[0]]),
+         "performance_conditions": tuple(conditions(shap_p[0], xp[0], expr_p[0], model.performance.feature_names,
+                                                    model.topic_names, model.top_conditions)),
+         "strategy_conditions": tuple(conditions(shap_s[0], xs[0], expr_s[0], model.strategy.feature_names,
+                                                 model.topic_names, model.top_conditions)),
+         "decision": decision, "reasons": reasons}
+    assess.statements(d, th)
+    t7 = time.perf_counter()
+    for k, (lo, hi) in zip(COMPONENTS, [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5), (t5, t6), (t6, t7)]):
+        t[k] = hi - lo
+    t["total"] = t7 - t1
+    return t, decision
+
+
+def bench_latency(a: OnlineAssessor, images: list[np.ndarray]) -> dict[int, dict[str, np.ndarray]]:
+    """Per bank size, per component: the ms of each frame."""
+    base, ok0, st0 = a._base_layout, a._base_correct, a._base_strategy
+    out = {}
+    for size in BANK_SIZES:
+        bank, ok, strat = bank_of_size(base, ok0, st0, size, a)
+        for im in images[:5]:   # warm-up: ORB detector, first HDP call, SHAP explainers, caches
+            assess_one(a, im, bank, ok, strat)
+        rows = [assess_one(a, im, bank, ok, strat)[0] for im in images]
+        out[size] = {k: 1e3 * np.array([r[k] for r in rows]) for k in (*COMPONENTS, "total")}
+        print(f"  {size:>7,} stored: total p50 {np.median(out[size]['total']):.2f} ms", file=sys.stderr)
+    return out
+
+
+def check_faithful(a: OnlineAssessor, images: list[np.ndarray], n: int = 20) -> int:
+    """Frames (of the first ``n``) whose timed decision differs from ``assess_images`` on the stage's bank."""
+    bank, ok, strat = a.bank, a.bank_correct, a.bank_strategy
+    return sum(assess_one(a, im, bank, ok, strat)[1] != a.assess_images(im[None])[0]["decision"] for im in images[:n])
+
+
+def latency_table(res: dict[int, dict[str, np.ndarray]], n_frames: int) -> str:
+    head = "| component | " + " | ".join(f"{s // 1000}k p50 | {s // 1000}k p99" for s in BANK_SIZES) + " |"
+    lines = [f"Latency per frame, ms, one frame at a time, one core ({n_frames} frames):", "", head,
+             "|" + "---|" * (1 + 2 * len(BANK_SIZES))]
+    for k in (*COMPONENTS, "total"):
+        cells = []
+        for s in BANK_SIZES:
+            v = res[s][k]
+            cells += [f"{np.percentile(v, 50):.3f}", f"{np.percentile(v, 99):.3f}"]
+        lines.append(f"| {LABELS[k]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+# -- the service -------------------------------------------------------------------------------
+def bench_service(root: Path, store: Path, pngs: list[bytes], workers: int, clients: int, seconds: float) -> str:
+    import httpx
+
+    from tests.integration.test_service import serve   # the real server on a free port, always killed
+
+    with serve(root, store, workers) as (url, _):
+        def run(duration: float, lat: list, err: list, seed: int) -> None:
+            rng = np.random.default_rng(seed)
+            end = time.monotonic() + duration
+            with httpx.Client(base_url=url, timeout=120) as c:
+                while time.monotonic() < end:
+                    tic = time.perf_counter()
+                    try:
+                        r = c.post("/assess", files={"image": ("f.png", pngs[int(rng.integers(len(pngs)))], "image/png")})
+                        (lat if r.status_code == 200 else err).append(time.perf_counter() - tic)
+                    except httpx.HTTPError:
+                        err.append(time.perf_counter() - tic)
+
+        def phase(duration: float) -> tuple[list, list, float]:
+            lat, err = [], []
+            threads = [threading.Thread(target=run, args=(duration, lat, err, i)) for i in range(clients)]
+            tic = time.perf_counter()
+            for th in threads:
+                th.start()
+            for th in threads:
+                th.join()
+            return lat, err, time.perf_counter() - tic
+
+        phase(5.0)   # warm-up: every worker loaded and past its first requests
+        lat, err, wall = phase(seconds)
+        ms = 1e3 * np.asarray(lat) if lat else np.zeros(1)
+        return (f"service, `caml serve --workers {workers}`, {clients} concurrent clients, {wall:.1f} s: "
+                f"{len(lat) / wall:.1f} requests/s (POST /assess, all 200: {len(lat)}, errors: {len(err)}), "
+                f"latency p50 {np.percentile(ms, 50):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms")
+
+
+# -- parity ------------------------------------------------------------------------------------
+def parity(a: OnlineAssessor, root: Path, batch: int) -> str:
+    meta = pq.read_table(root / FRAMES, columns=["frame_id", "world", "path"]).to_pandas()
+    # as offline, a frame of a stored path does not count its own path as experience
+    own = (meta["world"].astype(str) + "/" + meta["path"].astype(str)).tolist()
+    png = pq.read_table(root / FRAMES, columns=["png"]).column("png")
+    online = []
+    for lo in range(0, len(meta), batch):
+        hi = min(lo + batch, len(meta))
+        images = np.stack([decode_image(png[i].as_py(), a.image_size) for i in range(lo, hi)])
+        online += a.assess_images(images, meta["frame_id"].iloc[lo:hi].tolist(), own_paths=own[lo:hi])
+    on = pd.DataFrame({"frame_id": [o["frame_id"] for o in online], "decision": [o["decision"] for o in online],
+                       "strategy": [o["strategy"] for o in online],
+                       "expected_accuracy": [o["expected_accuracy"] for o in online],
+                       "similar_count": [o["similar_count"] for o in online]})
+    off = pq.read_table(root / ASSESSMENTS, columns=["frame_id", "decision", "predicted_strategy", "expected_accuracy",
+                                                     "similar_count"]).to_pandas()
+    df = on.merge(off, on="frame_id", suffixes=("", "_off"), how="outer", indicator=True)
+    both = df["_merge"] == "both"
+    d = df[both]
+    topics_t = pq.read_table(root / TOPICS, columns=["frame_id", "topics"])
+    off_topics = pd.Series(list(topic_matrix(topics_t, "topics")), index=topics_t.column("frame_id").to_numpy())
+    on_topics = np.asarray([o["topics"] for o in online], np.float32)
+    ref = np.stack(off_topics.reindex([o["frame_id"] for o in online]).to_numpy())
+    topic_bad = (on_topics != ref).any(axis=1)
+    ea = (d["expected_accuracy"] - d["expected_accuracy_off"]).abs()
+    lines = [f"parity, {len(online):,} recorded frames online vs the stages' outputs "
+             f"({int((~both).sum())} frames in only one of them):",
+             f"  decision mismatches:             {int((d['decision'] != d['decision_off']).sum())}",
+             f"  predicted_strategy mismatches:   {int((d['strategy'] != d['predicted_strategy']).sum())}",
+             f"  expected_accuracy |Δ| > 1e-6:    {int((ea > 1e-6).sum())} (max |Δ| {ea.max():.2e})",
+             f"  topics mismatches (float32):     {int(topic_bad.sum())} (max |Δ| {np.abs(on_topics - ref).max():.2e})",
+             f"  similar_count mismatches:        {int((d['similar_count'] != d['similar_count_off']).sum())}"]
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--root", type=Path, default=Path("."))
+    ap.add_argument("--frames", type=int, default=300, help="frames for the latency table (default 300)")
+    ap.add_argument("--service-seconds", type=float, default=20.0, help="0: skip the service benchmark")
+    ap.add_argument("--clients", type=int, default=8)
+    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--parity", action="store_true", help="also assess every recorded frame against the stages' outputs")
+    ap.add_argument("--parity-only", action="store_true", help="only the parity check")
+    ap.add_argument("--batch", type=int, default=256, help="frames per batch for the parity check")
+    ap.add_argument("--wait", type=float, default=900.0, help="seconds to wait for loadable artifacts")
+    args = ap.parse_args()
+    root = args.root.resolve()
+    with tempfile.TemporaryDirectory(prefix="caml-bench-") as tmp:
+        torch.set_num_threads(1)
+        a = load_assessor(root, Path(tmp) / "store.sqlite", args.wait)
+        print(f"artifacts: {root}/data (encoder {a.encoder_version[:12]}, {len(a.bank):,} stored experiences, "
+              f"{a.image_size}×{a.image_size} frames, KL threshold {a.threshold:.4g})")
+        if args.parity or args.parity_only:
+            print(parity(a, root, args.batch))
+        if args.parity_only:
+            return
+        images = sample_frames(root, args.frames, a.image_size)
+        with threadpool_limits(1):
+            print(f"timed steps vs assess_images, decision mismatches on 20 frames: {check_faithful(a, images)}")
+            res = bench_latency(a, images)
+        print(latency_table(res, len(images)))
+        if args.service_seconds > 0:
+            pngs = pq.read_table(root / FRAMES, columns=["png"]).slice(0, 2000).column("png").to_pylist()
+            print(bench_service(root, Path(tmp) / "service.sqlite", pngs, args.workers, args.clients,
+                                args.service_seconds))
+
+
+if __name__ == "__main__":
+    main()
