@@ -7,6 +7,7 @@ are renamed into place, so a killed stage never leaves a half file behind for DV
 from __future__ import annotations
 
 import contextlib
+import glob
 import json
 import os
 import tempfile
@@ -46,6 +47,10 @@ def atomic_path(path: Path, suffix: str = "") -> Iterator[Path]:
     """Yield a temp path beside ``path``; rename it onto ``path`` only if the block succeeds."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # a writer killed by SIGKILL skips the finally below and leaves its temp: the next write of the
+    # same target removes it (one writer per target: its stage; mkstemp's random part is 8 chars)
+    for stale in path.parent.glob(f".{glob.escape(path.name)}.{'?' * 8}{glob.escape(suffix)}.tmp"):
+        stale.unlink(missing_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix + ".tmp", dir=path.parent)
     os.close(fd)
     tmp_path = Path(tmp)
