@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pyarrow.parquet as pq
 import torch
+from threadpoolctl import threadpool_limits
 
 from stages import artifacts
 from stages.encode import similarity
@@ -84,6 +85,9 @@ class OnlineAssessor:
     def __init__(self, root: Path = Path("."), store_path: Path | None = None, threads: int = 1):
         root = Path(root)
         torch.set_num_threads(threads)
+        # the tree models' and BLAS's OpenMP pools too: unbounded, two service workers oversubscribe
+        # the cores (measured 14.8 → 31.4 requests/s with one thread each)
+        threadpool_limits(threads)
         self.classifier = load_model(root / CLASSIFIER)
         self.image_size = int(self.classifier.config["image_size"])
         self.encoder = ExperienceEncoder.load(root / ENCODER)

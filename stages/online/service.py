@@ -71,11 +71,11 @@ def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
                    "msg": str(e.get("msg", "")), "type": str(e.get("type", ""))} for e in exc.errors()[:5]]
         return JSONResponse(status_code=422, content={"error": "invalid request", "detail": detail})
 
-    async def _read_image(upload: UploadFile) -> np.ndarray:
+    def _read_image(upload: UploadFile) -> np.ndarray:
         ctype = (upload.content_type or "application/octet-stream").split(";")[0].strip().lower()
         if ctype not in ACCEPTED_TYPES:
             raise HTTPException(415, f"content type {ctype!r}: send image/png or image/jpeg")
-        data = await upload.read(MAX_UPLOAD_BYTES + 1)
+        data = upload.file.read(MAX_UPLOAD_BYTES + 1)
         try:
             return decode_image(data, assessor.image_size)
         except ImageError as exc:
@@ -87,8 +87,9 @@ def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
                 "stored_experiences": int(len(assessor.bank)), "ingested": assessor.n_ingested}
 
     @app.post("/assess")
-    async def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame")) -> dict:
-        arr = await _read_image(image)
+    def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame")) -> dict:
+        # a plain def: FastAPI runs it in its thread pool, so the event loop (and /health) never waits
+        arr = _read_image(image)
         with lock:
             return assessor.assess_images(arr[None])[0]
 
@@ -105,8 +106,8 @@ def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
         return {"id": label_id, **body.model_dump()}
 
     @app.post("/experiences")
-    async def experiences(image: UploadFile = File(...), correct: bool = Form(...), note: str = Form("")) -> dict:
-        arr = await _read_image(image)
+    def experiences(image: UploadFile = File(...), correct: bool = Form(...), note: str = Form("")) -> dict:
+        arr = _read_image(image)
         with lock:
             exp_id = assessor.ingest(arr, correct, note)
             stored = int(len(assessor.bank))
