@@ -42,6 +42,7 @@ from stages.encode.interpreter import TopicExpression, topic_names
 from stages.predict import evaluation as ev
 from stages.predict import features as feat
 from stages.predict import figures, risk
+from stages.predict.explain import gini_comparison
 from stages.predict.assess import CompetencyModel, FrameEvidence, Thresholds, assess_batch
 from stages.predict.confidnet import ConfidNet, true_class_probability
 from stages.predict.models import Calibration, Predictor, make_model
@@ -61,7 +62,6 @@ ASSESSMENTS = "predict/obstacle_assessments"
 SHAP_VALUES = "predict/obstacle_shap"
 KINDS = ("hgb", "mlp")
 EVAL_SETS = ("holdout", "test", "fault")
-LIFT_SCHEMA_NAME = "obstacle_topic_labels"
 
 
 def assessments_schema() -> artifacts.Schema:
@@ -429,8 +429,6 @@ def main() -> None:
 
 def ev_gini(X, y, shap_values, names, fit, report, ex, seed) -> dict:
     """Gini importances of a forest fitted on the fit frames vs mean |SHAP| on the reporting frames."""
-    from stages.predict.explain import gini_comparison
-
     rng = np.random.default_rng(seed)
     rows = np.flatnonzero(fit)
     rows = np.sort(rng.choice(rows, min(rows.size, 5000), replace=False))

@@ -78,6 +78,4 @@ def test_cli_assesses_a_parquet_an_image_and_reports_bad_inputs(tiny_obstacle_re
     assert out[0]["decision"] == lines[0]["decision"] and "error" not in out[0]
     assert "error" in out[1] and "decodable" in out[1]["error"]
     assert _cli(root, tmp_path / "missing.png").returncode == 2
-    empty = tmp_path / "empty"
-    empty.mkdir()
     assert _cli(tmp_path, good).returncode == 3          # no artifacts under this root
