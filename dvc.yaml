@@ -22,7 +22,7 @@ stages:
           cache: false
 
   train_pursuit:
-    foreach: [full, no_uncertainty]
+    foreach: [full, no_covariance, no_uncertainty]
     do:
       cmd: python -m stages.train.pursuit --variant ${item}
       deps:
@@ -56,6 +56,7 @@ stages:
     deps:
       - data/simulate/pursuit_test.parquet
       - data/train/pursuit_full.zip
+      - data/train/pursuit_no_covariance.zip
       - data/train/pursuit_no_uncertainty.zip
       - stages/record/pursuit.py
       - stages/record/activations.py
@@ -65,6 +66,7 @@ stages:
       - stages/record/rollout.py
       - stages/record/results.py
       - stages/simulate/baselines.py
+      - stages/simulate/consistency.py
       - stages/simulate/env.py
       - stages/simulate/render.py
       - stages/simulate/games.py
@@ -302,7 +304,9 @@ stages:
       - stages/cluster/embedding.py
       - stages/cluster/strategies.py
       - stages/cluster/commitment.py
+      - stages/cluster/inputs_vs_behaviours.py
       - stages/cluster/figures.py
+      - stages/train/pursuit_policy.py
       - stages/record/activations.py
       - stages/record/hooks.py
       - stages/record/rollout.py
@@ -315,6 +319,7 @@ stages:
     params:
       - cluster.pursuit
       - simulate.pursuit.game
+      - train.pursuit.obs_transform
     outs:
       - data/cluster/pursuit_strategies.parquet
       - data/cluster/pursuit_commitment.parquet

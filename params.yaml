@@ -24,8 +24,10 @@ simulate:
       target_process_noise: 1.0e-10
       pursuer_pos_sigma: 10.0
       pursuer_vel_sigma: 0.1
-      track_velocity_sigma: 8.0
+      track_velocity_sigma: 3.27   # the scenarios' own spread per axis: U(0, 8) m/s at a uniform heading, 8/√6
+      measurement_covariance_at: predicted
       reward: seed
+      shaping_gamma: 0.99
       capture_bonus: 1500.0
       loss_penalty: 1500.0
 
@@ -105,7 +107,7 @@ train:
   # DDPG pursuit policy (Table 8), both variants (full, no_uncertainty) from one stage definition.
   pursuit:
     seed: 3
-    total_timesteps: 300000
+    total_timesteps: 120000
     learning_starts: 10000
     warmup_policy: random
     buffer_size: 1000000
@@ -114,6 +116,7 @@ train:
     n_steps: 5
     tau: 0.01
     learning_rate: 1.0e-3
+    learning_rate_final: 0.0
     hidden: [400, 300]
     batch_norm: false
     obs_transform: egocentric
@@ -126,10 +129,15 @@ train:
     n_envs: 4
     train_freq: 1
     gradient_steps: 1
-    eval_every: 20000
-    eval_games: 300
+    eval_every: 10000
+    eval_games: 1000
+    select_games: 1000
     keep_best: true
     torch_threads: 1
+    twin_critics: false
+    policy_delay: 1
+    target_policy_noise: 0.0
+    target_noise_clip: 0.5
 
   obstacles:
     seed: 11
@@ -156,7 +164,7 @@ record:
     speed_bins: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
     distance_bins: [0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0]
     angle_bins: 12
-    ddpg_variants: [full, no_uncertainty]
+    ddpg_variants: [full, no_covariance, no_uncertainty]
     activations_variant: full
     ddpg_batch_size: 1000
     gallery_wins: 17
@@ -260,6 +268,7 @@ cluster:
       horizon_step: 20
       signed_channels: [700, 701]
       signed_mode: shift
+      length_strata: [0, 50, 100, 200, 300, 400, 499, 500]
       signed_shift: 1.0
     descriptors:
       turn_window: 20
@@ -274,6 +283,12 @@ cluster:
       race_parallel_share: 0.5
       sweep_min_turn_deg: 45.0
       sweep_min_straightness: 0.5
+    # The control of the separability claim (issue 14): the actor's own inputs (after its fixed
+    # transform, train.pursuit.obs_transform), through the same code.
+    inputs:
+      probe_games: 500
+      probe_folds: 5
+      outcome_components: 50
     knn_neighbors: 15
     cv_folds: 5
     gallery_per_strategy: 9

@@ -206,9 +206,20 @@ class GameParams:
     target_process_noise: float = spec(1.0e-10, ge=0, doc="target process-noise intensity q (Q·q)")
     pursuer_pos_sigma: float = spec(10.0, ge=0, doc="pursuer self-estimate position σ (m), 'GPS'")
     pursuer_vel_sigma: float = spec(0.1, ge=0, doc="pursuer self-estimate velocity σ (m/s)")
-    track_velocity_sigma: float = spec(8.0, gt=0, doc="initial track velocity σ (m/s)")
-    reward: str = spec("seed", choices=("seed", "closing"),
-                       doc="seed: −distance per step (Eq. 8); closing: distance closed per step")
+    track_velocity_sigma: float = spec(8.0, gt=0, doc="initial track velocity σ per axis (m/s); consistent when it "
+                                                       "matches the scenarios' spread (target_max_speed/√6 for a "
+                                                       "uniform speed and heading)")
+    measurement_covariance_at: str = spec(
+        "predicted", choices=("predicted", "measured"),
+        doc="where the converted measurement's R is evaluated: at the filter's predicted position "
+            "(consistent: mean NEES ≈ 4) or at the noisy measured range and bearing (the earlier form, "
+            "overconfident: mean NEES ≈ 5)")
+    reward: str = spec("seed", choices=("seed", "closing", "potential"),
+                       doc="seed: −distance per step (Eq. 8); closing: distance closed per step (not "
+                           "policy-preserving); potential: exact potential-based shaping, Φ = −distance, "
+                           "Φ(terminal) = 0 (stages.simulate.dynamics.reward)")
+    shaping_gamma: float = spec(0.99, gt=0, le=1, doc="γ of the potential reward's shaping term; training "
+                                                       "sets it to train.pursuit.gamma")
     capture_bonus: float = spec(1500.0, doc="terminal reward on capture is this minus the time")
     loss_penalty: float = spec(1500.0, doc="terminal reward on a loss is minus this")
 
@@ -263,9 +274,10 @@ class RecordPursuitParams:
     batch_size: int = spec(5000, ge=1, doc="games simulated at once")
     save_steps: bool = spec(True, doc="write the per-step table (large at full scale)")
     baselines: BaselineParams = spec(BaselineParams(), doc="classical baselines")
-    ddpg_variants: tuple[str, ...] = spec(("full", "no_uncertainty"), choices=("full", "no_uncertainty"),
+    ddpg_variants: tuple[str, ...] = spec(("full", "no_covariance", "no_uncertainty"),
+                                          choices=("full", "no_covariance", "no_uncertainty"),
                                           doc="trained DDPG variants that play (data/train/pursuit_<v>.zip)")
-    activations_variant: str = spec("full", choices=("full", "no_uncertainty"),
+    activations_variant: str = spec("full", choices=("full", "no_covariance", "no_uncertainty"),
                                     doc="the DDPG variant whose 702 actor activations are recorded")
     ddpg_batch_size: int = spec(1000, ge=1, doc="games at once for DDPG (bounds the activations in memory)")
     gallery_wins: int = spec(17, ge=0, doc="DDPG wins drawn in the trajectories figure (Figure 13)")
@@ -473,11 +485,15 @@ class TrainPursuitParams:
     n_steps: int = spec(5, ge=1, doc="n-step returns in the critic's target (SB3 NStepReplayBuffer; 1 = the seed's)")
     tau: float = spec(0.01, gt=0, le=1, doc="SB3 tau: share of the online weights per update (= 1 − the seed's 0.99)")
     learning_rate: float = spec(1.0e-3, gt=0, doc="Adam learning rate, actor and critic (SB3 uses one)")
+    learning_rate_final: float = spec(0.0, ge=0, doc="if > 0, the learning rate decays linearly to this by the "
+                                                     "end of training (0: constant)")
     hidden: tuple[int, ...] = spec((400, 300), ge=1, doc="hidden layer widths (Table 8: 400 × 300)")
     batch_norm: bool = spec(False, doc="batch normalisation on the hidden layers (the seed's setting; off learns faster here)")
     obs_transform: str = spec("egocentric", choices=("egocentric", "scaled"),
-                              doc="full variant's input transform (no_uncertainty always uses scaled)")
-    reward: str = spec("closing", choices=("seed", "closing"), doc="reward paid in training")
+                              doc="input transform of the variants with velocities (full, no_covariance); "
+                                  "no_uncertainty always uses scaled")
+    reward: str = spec("closing", choices=("seed", "closing", "potential"),
+                       doc="reward paid in training (stages.simulate.dynamics.reward)")
     reward_scale: float = spec(1.0e-3, gt=0, doc="rewards are multiplied by this in training")
     capture_bonus: float = spec(1500.0, doc="training's terminal reward on capture is this minus the time")
     loss_penalty: float = spec(0.0, doc="training's terminal penalty on a loss (the closing reward "
@@ -489,9 +505,19 @@ class TrainPursuitParams:
     train_freq: int = spec(1, ge=1, doc="env steps (per env) between updates")
     gradient_steps: int = spec(1, ge=-1, doc="gradient steps per update (-1: as many as env steps)")
     eval_every: int = spec(20_000, ge=1, doc="env steps between validation runs")
-    eval_games: int = spec(300, ge=1, doc="train scenarios held out as the fixed validation set")
+    eval_games: int = spec(1000, ge=1, doc="train scenarios held out as the fixed validation set that picks "
+                                           "the checkpoint")
+    select_games: int = spec(1000, ge=0, doc="the next train scenarios, held out as a second validation set: the "
+                                             "kept checkpoint's capture rate there (no max over checkpoints) is "
+                                             "what defaults and levers are chosen on")
     keep_best: bool = spec(True, doc="keep the checkpoint with the best validation capture rate")
     torch_threads: int = spec(1, ge=1, doc="torch threads (1 is fastest for this network on CPU)")
+    # TD3's three additions to DDPG (Fujimoto et al. 2018), each a lever; all off is DDPG.
+    twin_critics: bool = spec(False, doc="two critics, the target takes their minimum (TD3)")
+    policy_delay: int = spec(1, ge=1, doc="critic updates per actor and target update (TD3: 2)")
+    target_policy_noise: float = spec(0.0, ge=0, doc="std of the target-policy smoothing noise, normalised action "
+                                                     "units (TD3: 0.2; 0: none, DDPG)")
+    target_noise_clip: float = spec(0.5, ge=0, doc="clip of the target-policy smoothing noise (TD3: 0.5)")
 
     def __post_init__(self) -> None:
         if len(self.hidden) != 2:
@@ -556,6 +582,24 @@ class CommitmentParams:
     signed_mode: str = spec("shift", choices=("shift", "abs"),
                             doc="shift: add signed_shift (tanh's −1 lower bound → [0, 2]); abs: use |value|")
     signed_shift: float = spec(1.0, ge=0, doc="offset added to signed channels in shift mode")
+    length_strata: tuple[int, ...] = spec((0, 50, 100, 200, 300, 400, 499, 500), ge=0,
+                                          doc="game-length stratum edges (steps, (lo, hi]) of the length-controlled "
+                                              "commitment tests; a time-out always lasts max_steps")
+
+    def __post_init__(self) -> None:
+        if len(self.length_strata) < 2 or any(b <= a for a, b in zip(self.length_strata, self.length_strata[1:])):
+            raise ParamsError("params.yaml: cluster.pursuit.commitment.length_strata must be ≥ 2 increasing edges, "
+                              f"got {list(self.length_strata)}")
+
+
+@dataclasses.dataclass(frozen=True)
+class InputsParams:
+    """cluster.pursuit.inputs: the control of the separability claim — the actor's own inputs."""
+
+    probe_games: int = spec(500, ge=2, doc="games whose every decision feeds the linear probe inputs → activations")
+    probe_folds: int = spec(5, ge=2, doc="cross-validation folds of the probe (grouped by game)")
+    outcome_components: int = spec(50, ge=1, doc="PCA components per block (inputs, activations) of the outcome "
+                                                 "classifier that asks what the activations add")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -593,6 +637,7 @@ class ClusterPursuitParams:
     k: KChoiceParams = spec(KChoiceParams(), doc="elbow sweep and the choice of k")
     commitment: CommitmentParams = spec(CommitmentParams(), doc="receding-horizon volatility")
     descriptors: DescriptorParams = spec(DescriptorParams(), doc="trajectory descriptors and label rules")
+    inputs: InputsParams = spec(InputsParams(), doc="the actor's inputs as the control of the behaviours")
     knn_neighbors: int = spec(15, ge=1, doc="k of the k-NN outcome classifier that measures separability")
     cv_folds: int = spec(5, ge=2, doc="stratified folds of the k-NN separability score")
     gallery_per_strategy: int = spec(9, ge=0, doc="trajectory images per strategy folder (Appendix)")

@@ -84,22 +84,36 @@ def horizon_entropies(x: np.ndarray, starts: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Volatility:
-    """One item's receding-horizon volatility curve and commitment."""
+    """One item's receding-horizon volatility curve and commitment (Eq. 12–14), and the same with
+    each horizon's entropies divided by log |τ| (the length-controlled measure, 0 where |τ| = 1)."""
 
     starts: np.ndarray
     volatility: np.ndarray
     commitment: float
     peak_start: int
+    normalised_volatility: np.ndarray | None = None
+    normalised_commitment: float | None = None
+    length: int = 0                      # the item's steps T
+
+def normalise_by_horizon(vol: np.ndarray, starts: np.ndarray, steps: int) -> np.ndarray:
+    """Volatility / log |τ(t0)|, |τ| = steps − t0. A constant non-zero channel scores log |τ| under
+    Eq. 12, so this removes the part that only counts how long the horizon is (each channel then
+    lies in [0, 1]: 1 = activation mass spread evenly over the horizon)."""
+    length = (steps - np.asarray(starts)).astype(np.float64)
+    log_len = np.log(length)
+    return np.divide(vol, log_len, out=np.zeros_like(vol, dtype=np.float64), where=length > 1)
 
 
 def volatility_curve(matrix: np.ndarray, horizon_step: int = 20, signed: Sequence[int] = (),
                      mode: str = "shift", shift: float = 1.0) -> Volatility:
-    """Volatility(τ(t0)) for every start t0 and commitment = −max of it, for one item."""
+    """Volatility(τ(t0)) for every start t0 and commitment = −max of it, for one item, with the
+    length-normalised curve and commitment beside them."""
     x = prepare_channels(matrix, signed, mode, shift)
     starts = horizon_starts(x.shape[0], horizon_step)
     vol = horizon_entropies(x, starts).sum(axis=1)
     i = int(np.argmax(vol))
-    return Volatility(starts, vol, -float(vol[i]), int(starts[i]))
+    norm = normalise_by_horizon(vol, starts, x.shape[0])
+    return Volatility(starts, vol, -float(vol[i]), int(starts[i]), norm, -float(norm.max()), int(x.shape[0]))
 
 
 def commitments(items: Iterable[tuple[int, np.ndarray]], horizon_step: int = 20, signed: Sequence[int] = (),
@@ -113,6 +127,36 @@ def commitments(items: Iterable[tuple[int, np.ndarray]], horizon_step: int = 20,
             raise ValueError(f"item {item_id}: {exc}") from None
         ids.append(item_id)
     return np.asarray(ids), curves
+
+
+def length_controlled(values, groups, lengths, a: str, b: str, strata: Sequence[float]) -> dict:
+    """Is group a's value above group b's once game length is held fixed?
+
+    Two controls: one-sided Mann–Whitney within each length stratum (``strata`` edges, (lo, hi]),
+    and an ordinary least-squares regression value ~ 1 + [group == a] + log(length) on the games of
+    the two groups, whose coefficient on the group (with its two-sided p-value, statsmodels) is the
+    difference at equal log length. Strata where either group is empty report None.
+    """
+    import statsmodels.api as sm
+
+    values, groups, lengths = (np.asarray(v) for v in (values, groups, lengths))
+    keep = (groups == a) | (groups == b)
+    values, groups, lengths = values[keep].astype(float), groups[keep], lengths[keep].astype(float)
+    edges = np.asarray(strata, dtype=float)
+    out: dict = {"strata": {}}
+    for lo, hi in zip(edges[:-1], edges[1:]):
+        m = (lengths > lo) & (lengths <= hi)
+        out["strata"][f"{lo:g}-{hi:g}"] = compare_groups(values[m], groups[m], [(a, b)])[f"{a}_gt_{b}"]
+    X = sm.add_constant(np.c_[(groups == a).astype(float), np.log(np.maximum(lengths, 1.0))], has_constant="add")
+    if len(np.unique(groups)) == 2 and np.ptp(X[:, 2]) > 0 and len(values) > 3:
+        fit = sm.OLS(values, X).fit()
+        out["regression_on_log_length"] = {"coef_group": float(fit.params[1]), "p_group": float(fit.pvalues[1]),
+                                           "coef_log_length": float(fit.params[2]),
+                                           "p_log_length": float(fit.pvalues[2]), "r2": float(fit.rsquared),
+                                           "n": int(len(values))}
+    else:
+        out["regression_on_log_length"] = None
+    return out
 
 
 def compare_groups(values, groups, pairs: Sequence[tuple[str, str]]) -> dict[str, dict]:

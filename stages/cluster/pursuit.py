@@ -28,10 +28,12 @@ from stages.cluster import core, figures, pursuit_figures
 from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
-from stages.cluster.pursuit_analysis import OUTCOMES, introspect
-from stages.params import ClusterPursuitParams, GameParams, load_params, to_dict
+from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
+from stages.params import ClusterPursuitParams, GameParams, TrainPursuitParams, load_params, to_dict
 from stages.record.activations import activation_schema
 from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
+from stages.simulate.games import OBSERVATION_COLUMNS, observation_from_steps
+from stages.train.pursuit_policy import actor_inputs
 
 log = logging.getLogger(__name__)
 OUT = artifacts.DATA_DIR / "cluster"
@@ -43,15 +45,18 @@ TRACK_COLUMNS = ["game_id", "step", "pursuer_x", "pursuer_y", "pursuer_vx", "pur
                  "accel", "dphi"]
 
 # record_pursuit's schema (stages.record.pursuit.ACTIVATIONS_SCHEMA), rebuilt here so this stage does not
-# import the DDPG policy code; a unit test checks the two agree.
+# import the record stage; a unit test checks the two agree.
 ACTIVATIONS_SCHEMA = activation_schema("pursuit_activations", 702)
-STRATEGIES_SCHEMA = artifacts.Schema("pursuit_strategies", 1, pa.schema([
+
+# v2: the inputs' embedding (input_x, input_y); the length-normalised commitment and the game's steps.
+STRATEGIES_SCHEMA = artifacts.Schema("pursuit_strategies", 2, pa.schema([
     ("game_id", pa.int64()), ("x", pa.float32()), ("y", pa.float32()), ("strategy", pa.int32()),
     ("strategy_label", pa.string()), ("action_x", pa.float32()), ("action_y", pa.float32()),
-    ("outcome", pa.string()),
+    ("input_x", pa.float32()), ("input_y", pa.float32()), ("outcome", pa.string()),
 ]))
-COMMITMENT_SCHEMA = artifacts.Schema("pursuit_commitment", 1, pa.schema([
-    ("game_id", pa.int64()), ("commitment", pa.float64()), ("peak_start", pa.int32()),
+COMMITMENT_SCHEMA = artifacts.Schema("pursuit_commitment", 2, pa.schema([
+    ("game_id", pa.int64()), ("commitment", pa.float64()), ("normalised_commitment", pa.float64()),
+    ("steps", pa.int32()), ("peak_start", pa.int32()),
     ("horizon_starts", pa.list_(pa.int32())), ("volatility", pa.list_(pa.float64())),
 ]))
 
@@ -94,6 +99,29 @@ def action_items(tracks: dict[int, dict[str, np.ndarray]], game: GameParams) -> 
     for gid, tr in tracks.items():
         ok = ~np.isnan(tr["accel"])                                # drop the terminal row
         yield gid, np.c_[tr["accel"][ok] / game.max_accel, tr["dphi"][ok] / max_dphi]
+
+
+def input_items(steps: pd.DataFrame, transform: str) -> dict[int, np.ndarray]:
+    """Per game id, the actor's inputs at each decision (steps × features): the observations rebuilt
+    from the steps table through the actor's fixed transform (terminal rows dropped)."""
+    decisions = steps[~steps["accel"].isna()].sort_values(["game_id", "step"], kind="stable")
+    feats = actor_inputs(observation_from_steps({c: decisions[c].to_numpy() for c in OBSERVATION_COLUMNS}), transform)
+    ids = decisions["game_id"].to_numpy()
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    return {int(ids[a]): feats[a:b] for a, b in zip(starts, np.r_[starts[1:], len(ids)])}
+
+
+def probe_rows(items: Iterator[tuple[int, np.ndarray]], inputs: dict[int, np.ndarray], games: list[int],
+               kept: dict[int, np.ndarray]) -> Iterator[tuple[int, np.ndarray]]:
+    """Pass (game_id, activations) pairs through, keeping those of ``games`` in ``kept`` (probe rows)."""
+    wanted = set(games)
+    for gid, m in items:
+        if gid in wanted:
+            if len(m) != len(inputs[gid]):
+                raise ValueError(f"game {gid}: {len(m)} activation rows but {len(inputs[gid])} decisions in the "
+                                 "steps table")
+            kept[gid] = m
+        yield gid, m
 
 
 def write_gallery(picks: dict[int, list[int]], labels: dict[int, str], games: pd.DataFrame,
@@ -140,9 +168,23 @@ def main() -> None:
         raise artifacts.ArtifactError(f"{acts_path}: holds the activations of ddpg_{recorded}, but "
                                       f"cluster.pursuit.policy is {params.policy!r}")
     b = params.behaviours
+    transform = load_params(TrainPursuitParams, "train.pursuit").obs_transform
+    steps = read_filtered("record/pursuit_steps", STEPS_SCHEMA, params.policy,
+                          ["game_id", "step", "accel", *OBSERVATION_COLUMNS])
+    inputs_by_game = input_items(steps, transform)
+    del steps
+    rng = np.random.default_rng(params.seed)
+    probe_ids = sorted(rng.choice(games["game_id"].to_numpy(), min(params.inputs.probe_games, len(games)),
+                                  replace=False).tolist())
+    kept: dict[int, np.ndarray] = {}
     t = time.perf_counter()
-    behaviours = assemble(iter_activations(acts_path), b.length, b.method, game.max_steps)
+    behaviours = assemble(probe_rows(iter_activations(acts_path), inputs_by_game, probe_ids, kept), b.length,
+                          b.method, game.max_steps)
     timings["behaviour_assembly_s"] = time.perf_counter() - t
+    inputs = assemble(iter(inputs_by_game.items()), b.length, b.method, game.max_steps)
+    probe = ProbeRows(np.concatenate([inputs_by_game[g] for g in probe_ids]),
+                      np.concatenate([kept[g] for g in probe_ids]).astype(np.float32),
+                      np.concatenate([np.full(len(kept[g]), g) for g in probe_ids]))
     c = params.commitment
     t = time.perf_counter()
     com_ids, curves = commitments(iter_activations(acts_path), c.horizon_step, c.signed_channels, c.signed_mode,
@@ -152,7 +194,9 @@ def main() -> None:
     actions = assemble(action_items(tracks, game), b.length, b.method, game.max_steps)
     log.info("behaviours %.1f s, commitment %.1f s", timings["behaviour_assembly_s"], timings["commitment_s"])
 
-    result = introspect(behaviours, actions, games, tracks, com_ids, curves, params)
+    t = time.perf_counter()
+    result = introspect(behaviours, actions, games, tracks, com_ids, curves, params, inputs, probe)
+    timings["introspect_s"] = time.perf_counter() - t
     # wall-clock figures go to their own file, not the metrics: a metrics diff shows only results
     timings = {k: round(v, 2) for k, v in {**result.timings, **timings}.items()}
 
@@ -163,7 +207,7 @@ def main() -> None:
     core.save_clusterer(result.clusterer, CLUSTERER)
 
     frame = (result.strategies[["game_id", "strategy", "outcome"]]
-             .merge(result.commitment[["game_id", "commitment"]], on="game_id"))
+             .merge(result.commitment[["game_id", "commitment", "normalised_commitment", "steps"]], on="game_id"))
     s, summary = result.strategies, result.summary
     mw = result.metrics["commitment"]["mann_whitney"]
     sep = result.metrics["separability"]
@@ -173,7 +217,7 @@ def main() -> None:
                                  "mean_initial_distance", "mean_target_speed"]], PLOTS / "conditions_by_strategy.csv")
     artifacts.write_csv(s.assign(strategy=s["strategy"].astype(str)), PLOTS / "embedding.csv")
     artifacts.write_csv(frame, PLOTS / "commitment.csv")
-    artifacts.save_figure(pursuit_figures.umap_by_outcome(s, sep["behaviours"], sep["actions"]),
+    artifacts.save_figure(pursuit_figures.umap_by_outcome(s, sep["behaviours"], sep["actions"], sep.get("inputs")),
                           PLOTS / "fig17_umap_by_outcome.png")
     artifacts.save_figure(figures.elbow(result.elbow, "Elbow analysis (Figure 18)"), PLOTS / "fig18_elbow.png")
     artifacts.save_figure(figures.strategy_outcomes(summary, OUTCOMES, pursuit_figures.OUTCOME_COLOURS,
@@ -188,6 +232,7 @@ def main() -> None:
                                                             params.max_volatility_curves, params.seed),
                           PLOTS / "fig23_volatility.png")
     artifacts.save_figure(pursuit_figures.commitment_by_outcome(frame, mw), PLOTS / "fig24_commitment_by_outcome.png")
+    artifacts.save_figure(pursuit_figures.commitment_vs_length(frame), PLOTS / "fig24b_commitment_vs_length.png")
     artifacts.save_figure(pursuit_figures.commitment_by_strategy(frame, summary),
                           PLOTS / "fig25_commitment_by_strategy.png")
 

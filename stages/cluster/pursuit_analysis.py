@@ -5,6 +5,7 @@ shares, the gallery draw) are :mod:`stages.cluster.core`'s.
 """
 from __future__ import annotations
 
+import dataclasses
 import logging
 import time
 from dataclasses import dataclass, field
@@ -14,9 +15,10 @@ import numpy as np
 import pandas as pd
 
 from stages.cluster.behaviours import Behaviours
-from stages.cluster.commitment import Volatility, compare_groups
+from stages.cluster.commitment import Volatility, compare_groups, length_controlled
 from stages.cluster.core import make_clusterer, make_embedder, outcome_shares
 from stages.cluster.embedding import separability
+from stages.cluster.inputs_vs_behaviours import linear_probe, outcome_gain, strategy_agreement
 from stages.cluster.pursuit_descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
 from stages.cluster.strategies import StrategyClusterer, weighted_outcome_entropy
 from stages.params import ClusterPursuitParams
@@ -24,6 +26,18 @@ from stages.params import ClusterPursuitParams
 log = logging.getLogger(__name__)
 OUTCOMES = ("win", "timeout_loss", "max_dist_loss")
 MW_PAIRS = (("win", "timeout_loss"), ("win", "max_dist_loss"))
+# The actor's hooked layers as column slices of its 702 activations (stages.train.pursuit_policy).
+ACTOR_LAYERS = {"hidden1": slice(0, 400), "hidden2": slice(400, 700), "output": slice(700, 702)}
+
+
+@dataclass
+class ProbeRows:
+    """Per-decision rows of some games for the linear probe: the actor's inputs, its activations
+    and each row's game id."""
+
+    inputs: np.ndarray
+    activations: np.ndarray
+    groups: np.ndarray
 
 
 @dataclass
@@ -76,10 +90,13 @@ def summarise_strategies(frame: pd.DataFrame, params: ClusterPursuitParams) -> p
 
 
 def commitment_table(ids: np.ndarray, curves: list[Volatility]) -> pd.DataFrame:
-    """One row per game: commitment, the start of the most volatile horizon, and the curve."""
+    """One row per game: commitment (Eq. 13) and its length-normalised form, the game's steps, the
+    start of the most volatile horizon, and the curve."""
     return pd.DataFrame({
         "game_id": np.asarray(ids, dtype=np.int64),
         "commitment": [c.commitment for c in curves],
+        "normalised_commitment": [c.normalised_commitment for c in curves],
+        "steps": np.asarray([c.length for c in curves], dtype=np.int32),
         "peak_start": np.asarray([c.peak_start for c in curves], dtype=np.int32),
         "horizon_starts": [c.starts.astype(np.int32) for c in curves],
         "volatility": [c.volatility.astype(np.float64) for c in curves],
@@ -94,13 +111,69 @@ def _align(ids: np.ndarray, games: pd.DataFrame, what: str) -> pd.DataFrame:
     return g.loc[np.asarray(ids)].reset_index()
 
 
+def commitment_metrics(frame: pd.DataFrame, params: ClusterPursuitParams) -> dict:
+    """The text's commitment findings (Eq. 13, Mann–Whitney by outcome) and the same with the game
+    length controlled: the length-normalised measure, and wins vs losses within length strata and
+    at equal log length (a regression), for both measures. ``frame``: one row per game with
+    outcome, commitment, normalised_commitment and steps."""
+    def medians(col: str) -> dict:
+        return {o: (float(frame.loc[frame["outcome"] == o, col].median()) if (frame["outcome"] == o).any() else None)
+                for o in OUTCOMES}
+
+    controlled = {}
+    for col in ("commitment", "normalised_commitment"):
+        controlled[col] = {f"{a}_gt_{b}": length_controlled(frame[col], frame["outcome"], frame["steps"], a, b,
+                                                            params.commitment.length_strata)
+                           for a, b in MW_PAIRS}
+    steps = {o: (float(frame.loc[frame["outcome"] == o, "steps"].median()) if (frame["outcome"] == o).any() else None)
+             for o in OUTCOMES}
+    return {
+        "horizon_step": params.commitment.horizon_step,
+        "median_by_outcome": medians("commitment"),
+        "mann_whitney": compare_groups(frame["commitment"], frame["outcome"], MW_PAIRS),
+        "median_steps_by_outcome": steps,
+        "length_normalised": {"median_by_outcome": medians("normalised_commitment"),
+                              "mann_whitney": compare_groups(frame["normalised_commitment"], frame["outcome"],
+                                                             MW_PAIRS)},
+        "length_controlled": controlled,
+    }
+
+
+def inputs_metrics(inputs: Behaviours, behaviours: Behaviours, outcome: np.ndarray, strategy_labels: np.ndarray,
+                   k: int, probe: ProbeRows | None, params: ClusterPursuitParams) -> tuple[dict, np.ndarray]:
+    """The control of the separability claim: the inputs' embedding and separability, strategies
+    clustered on the inputs (same k) against those on the behaviours, the outcome classifier on
+    inputs vs inputs + activations, and the linear probe. Returns the metrics and the inputs'
+    embedding (rows in ``behaviours.ids`` order)."""
+    pos = pd.Index(inputs.ids).get_indexer(behaviours.ids)
+    if (pos < 0).any():
+        raise ValueError(f"actor inputs missing for {(pos < 0).sum()} games")
+    X_in = inputs.X[pos]
+    forced = dataclasses.replace(params.k, force_k=int(k))
+    on_inputs = make_clusterer(params.embedding, forced, params.seed).fit(X_in, outcome)
+    ip = params.inputs
+    out = {
+        "separability": separability(on_inputs.embedding_, outcome, params.knn_neighbors, params.cv_folds, params.seed),
+        "strategy_ari_inputs_vs_behaviours": strategy_agreement(on_inputs.labels_, strategy_labels),
+        "outcome_classifier": outcome_gain(X_in, behaviours.X, outcome, params.cv_folds, ip.outcome_components,
+                                           params.seed),
+        "input_features": int(inputs.channels),
+    }
+    if probe is not None:
+        out["linear_probe"] = linear_probe(probe.inputs, probe.activations, probe.groups, ACTOR_LAYERS,
+                                           ip.probe_folds)
+    return out, on_inputs.embedding_
+
+
 def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
                tracks: Mapping[int, Mapping[str, np.ndarray]], commitment_ids: np.ndarray,
-               curves: list[Volatility], params: ClusterPursuitParams) -> Introspection:
+               curves: list[Volatility], params: ClusterPursuitParams, inputs: Behaviours | None = None,
+               probe: ProbeRows | None = None) -> Introspection:
     """Strategies, descriptors, conditions, separability and commitment statistics of the games.
 
     ``games`` is the games table of the one policy (game_id, outcome, conditions); behaviours,
-    actions and curves are keyed by game id and may come in any order.
+    actions, the actor's ``inputs`` (optional: the control of the separability claim) and curves are
+    keyed by game id and may come in any order.
     """
     timings = {}
     games = _align(behaviours.ids, games, "behaviours")
@@ -124,23 +197,29 @@ def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
     com = commitment_table(commitment_ids, curves)
     frame = games.merge(desc, on="game_id", how="left")
     frame["strategy"] = clusterer.labels_
-    frame = frame.merge(com[["game_id", "commitment"]], on="game_id", how="left")
+    frame = frame.merge(com[["game_id", "commitment", "normalised_commitment", "steps"]].rename(
+        columns={"steps": "decisions"}), on="game_id", how="left")
     if frame["commitment"].isna().any():
         raise ValueError(f"commitment missing for {int(frame['commitment'].isna().sum())} games")
     summary = summarise_strategies(frame, params)
     label_of = dict(zip(summary["strategy"], summary["label"]))
 
+    control, I = (None, np.full_like(E, np.nan)) if inputs is None else inputs_metrics(
+        inputs, behaviours, outcome, clusterer.labels_, clusterer.n_clusters_, probe, params)
     strategies = pd.DataFrame({
         "game_id": games["game_id"].astype(np.int64), "x": E[:, 0], "y": E[:, 1 % E.shape[1]],
         "strategy": clusterer.labels_.astype(np.int32),
         "strategy_label": [label_of[s] for s in clusterer.labels_],
-        "action_x": A[:, 0], "action_y": A[:, 1 % A.shape[1]], "outcome": outcome,
+        "action_x": A[:, 0], "action_y": A[:, 1 % A.shape[1]],
+        "input_x": I[:, 0], "input_y": I[:, 1 % I.shape[1]], "outcome": outcome,
     })
     elbow = pd.DataFrame(clusterer.sweep_)
 
     sep_b = separability(E, outcome, params.knn_neighbors, params.cv_folds, params.seed)
     sep_a = separability(A, outcome, params.knn_neighbors, params.cv_folds, params.seed)
-    mw = compare_groups(frame["commitment"], frame["outcome"], MW_PAIRS)
+    com_metrics = commitment_metrics(pd.DataFrame({
+        "outcome": frame["outcome"], "commitment": frame["commitment"],
+        "normalised_commitment": frame["normalised_commitment"], "steps": frame["decisions"]}), params)
     pure = summary[summary["share_win"] >= 0.95]
     metrics = {
         "games": int(len(games)),
@@ -164,13 +243,15 @@ def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
             "mean_initial_distance": r.mean_initial_distance, "mean_target_speed": r.mean_target_speed,
             "median_commitment": r.median_commitment} for r in summary.itertuples()},
         "labels": {lab: int((summary["label"] == lab).sum()) for lab in sorted(set(summary["label"]))},
-        "commitment": {
-            "horizon_step": params.commitment.horizon_step,
-            "median_by_outcome": {o: (float(frame.loc[frame["outcome"] == o, "commitment"].median())
-                                      if (frame["outcome"] == o).any() else None) for o in OUTCOMES},
-            "mann_whitney": mw,
-        },
+        "commitment": com_metrics,
     }
+    if control is not None:
+        sep_i = control.pop("separability")
+        metrics["separability"]["inputs"] = sep_i
+        metrics["separability"]["knn_gain_behaviours_over_inputs"] = (
+            None if sep_b["knn_accuracy"] is None or sep_i["knn_accuracy"] is None
+            else sep_b["knn_accuracy"] - sep_i["knn_accuracy"])
+        metrics["inputs_vs_behaviours"] = control
     log.info("k = %d; k-NN outcome accuracy: behaviours %s, actions %s; %d strategies with ≥ 95 %% wins",
              clusterer.n_clusters_, sep_b["knn_accuracy"], sep_a["knn_accuracy"], len(pure))
     return Introspection(clusterer, strategies, summary, elbow, desc, com, metrics, timings)

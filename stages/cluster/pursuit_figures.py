@@ -24,15 +24,19 @@ from stages.simulate.render import draw_game  # noqa: E402
 OUTCOME_COLOURS = {"win": "tab:green", "timeout_loss": "tab:orange", "max_dist_loss": "tab:blue"}
 
 
-def umap_by_outcome(strategies: pd.DataFrame, sep_b: Mapping, sep_a: Mapping) -> plt.Figure:
-    """Figure 17: the behaviour and the action embeddings coloured by outcome."""
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+def umap_by_outcome(strategies: pd.DataFrame, sep_b: Mapping, sep_a: Mapping,
+                    sep_i: Mapping | None = None) -> plt.Figure:
+    """Figure 17: the behaviour and the action embeddings coloured by outcome, and (when given) the
+    embedding of the actor's inputs, the control."""
+    panels = [(("x", "y"), f"Behaviours (702 activations)\n{separability_text(sep_b)}"),
+              (("action_x", "action_y"), f"Actions only\n{separability_text(sep_a)}")]
+    if sep_i is not None:
+        panels.insert(0, (("input_x", "input_y"), f"Inputs (the actor's 18 features)\n{separability_text(sep_i)}"))
+    fig, axes = plt.subplots(1, len(panels), figsize=(5.5 * len(panels), 5))
     out = strategies["outcome"].to_numpy()
-    scatter_by_outcome(axes[0], strategies[["x", "y"]].to_numpy(), out,
-                       f"Behaviours (702 activations)\n{separability_text(sep_b)}", OUTCOME_COLOURS)
-    scatter_by_outcome(axes[1], strategies[["action_x", "action_y"]].to_numpy(), out,
-                       f"Actions only\n{separability_text(sep_a)}", OUTCOME_COLOURS)
-    fig.suptitle("UMAP of behaviours vs actions, by game outcome (Figure 17)")
+    for ax, (cols, title) in zip(np.atleast_1d(axes), panels):
+        scatter_by_outcome(ax, strategies[list(cols)].to_numpy(), out, title, OUTCOME_COLOURS)
+    fig.suptitle("UMAP of inputs, behaviours and actions, by game outcome (Figure 17)")
     return fig
 
 
@@ -95,6 +99,23 @@ def commitment_by_outcome(frame: pd.DataFrame, mw: Mapping[str, Mapping]) -> plt
                      if v["p_value"] is not None)
     ax.set_ylabel("commitment (−max volatility)")
     ax.set_title(f"Commitment by outcome (Figure 24)\n{text}", fontsize=9)
+    return fig
+
+
+def commitment_vs_length(frame: pd.DataFrame) -> plt.Figure:
+    """Commitment against game length by outcome: Eq. 13 as the text gives it, and divided by log |τ|
+    (the game-length confound: wins are short by construction)."""
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    for ax, col, name in ((axes[0], "commitment", "commitment (Eq. 13)"),
+                          (axes[1], "normalised_commitment", "length-normalised commitment")):
+        for outcome, colour in OUTCOME_COLOURS.items():
+            g = frame[frame["outcome"] == outcome]
+            ax.scatter(g["steps"], g[col], s=marker_size(len(frame)), color=colour, label=outcome, **POINT_STYLE)
+        ax.set_xscale("log")
+        ax.set_xlabel("game length (steps, log scale)")
+        ax.set_ylabel(name)
+    axes[0].legend(fontsize=7, markerscale=3)
+    fig.suptitle("Commitment vs game length, by outcome")
     return fig
 
 

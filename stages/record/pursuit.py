@@ -9,6 +9,7 @@ PNG figures 5–13).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import logging
 from pathlib import Path
 
@@ -22,37 +23,57 @@ from stages import artifacts
 from stages.params import GameParams, RecordPursuitParams, load_params, to_dict
 from stages.record.activations import activation_schema, recording, write_by_game
 from stages.record.results import (bin_edges, binned_captures, capture_metrics, cumulative, ddpg_comparisons,
-                                   plot_binned, plot_heatmap, plot_pair_by_distance, plot_trajectories)
+                                   plot_binned, plot_heatmap, plot_trajectories, plot_variants_by_distance)
 from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA, play_games
 from stages.train.ddpg import VARIANT_OBS, load_policy
 from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
 from stages.simulate.baselines import make_baselines
+from stages.simulate.consistency import coast, track_consistency
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 
 log = logging.getLogger(__name__)
 PLOTS = artifacts.PLOTS_DIR / "record_pursuit"
-DDPG_FULL, DDPG_NO_UNC = "ddpg_full", "ddpg_no_uncertainty"
+DDPG_FULL = "ddpg_full"
+DDPG_ABLATIONS = ("ddpg_no_covariance", "ddpg_no_uncertainty")
 ACTIVATIONS_SCHEMA = activation_schema("pursuit_activations", ACTIVATION_DIM)
 FIGURES = {"target_speed": "Figures 5–6", "initial_distance": "Figures 7–8", "initial_angle": "Figures 9–10"}
 
 
-def write_results(games: pd.DataFrame, params: RecordPursuitParams, plots: Path = PLOTS) -> dict:
-    """Metrics, CSV plot series and PNGs of the games table; returns the metrics."""
+def write_results(games: pd.DataFrame, params: RecordPursuitParams, plots: Path = PLOTS,
+                  extra: dict | None = None) -> dict:
+    """Metrics (plus ``extra``), CSV plot series and PNGs of the games table; returns the metrics."""
     for column, fig_name in FIGURES.items():
         binned = binned_captures(games, column, bin_edges(column, params))
         artifacts.write_csv(binned, plots / f"captures_by_{column}.csv")
         artifacts.write_csv(cumulative(binned), plots / f"cumulative_captures_by_{column}.csv")
         artifacts.save_figure(plot_binned(binned, column, f"Captures vs {column.replace('_', ' ')} ({fig_name})"),
                               plots / f"captures_by_{column}.png")
-        if column == "initial_distance" and {DDPG_FULL, DDPG_NO_UNC} <= set(binned.columns):
-            artifacts.save_figure(plot_pair_by_distance(binned, DDPG_FULL, DDPG_NO_UNC),
-                                  plots / "full_vs_no_uncertainty_by_distance.png")
+        variants = [v for v in (DDPG_FULL, *DDPG_ABLATIONS) if v in binned.columns]
+        if column == "initial_distance" and DDPG_FULL in variants and len(variants) > 1:
+            artifacts.save_figure(plot_variants_by_distance(binned, variants), plots / "ddpg_variants_by_distance.png")
     metrics = capture_metrics(games, params)
-    metrics.update(ddpg_comparisons(games, DDPG_FULL, DDPG_NO_UNC))
+    metrics.update(ddpg_comparisons(games, params, DDPG_FULL, DDPG_ABLATIONS))
+    metrics.update(extra or {})
     if DDPG_FULL in set(games["policy"]):
         artifacts.save_figure(plot_heatmap(games, DDPG_FULL, params), plots / "capture_rate_heatmap.png")
     artifacts.write_metrics("record_pursuit", metrics)
     return metrics
+
+
+def filter_metrics(scenarios: dict, game: GameParams, params: RecordPursuitParams) -> dict:
+    """The Kalman track's consistency (NEES) on the test games, and each baseline's captures with
+    the earlier, overconfident measurement covariance (R at the measured range) for comparison."""
+    policies = make_baselines(params.baselines, game)
+    intercept = [p for p in policies if p.name == "intercept"]
+    out = {"tracker_consistency": {"coast": track_consistency(coast, scenarios, game)}}
+    if intercept:
+        out["tracker_consistency"]["intercept"] = track_consistency(
+            lambda g: intercept[0].act(g.observe("full")), scenarios, game)
+    earlier = dataclasses.replace(game, measurement_covariance_at="measured")
+    out["captures_with_measured_range_covariance"] = {
+        p.name: int((play_games(p, scenarios, earlier, record_steps=False).games["outcome"] == "win").sum())
+        for p in make_baselines(params.baselines, earlier)}
+    return out
 
 
 def _play(policy, scenarios: dict, game: GameParams, params: RecordPursuitParams, batch_size: int,
@@ -102,7 +123,7 @@ def main() -> None:
             frames.append(_play(policy, scenarios, game, params, params.ddpg_batch_size, steps_w, record))
     games = pd.concat(frames, ignore_index=True)
     artifacts.write(pa.Table.from_pandas(games, preserve_index=False), "record/pursuit_games", GAMES_SCHEMA, meta)
-    write_results(games, params)
+    write_results(games, params, extra=filter_metrics(scenarios, game, params))
     size = artifacts.artifact_path("record/pursuit_activations").stat().st_size
     log.info("activations table: %.1f MB", size / 1e6)
 

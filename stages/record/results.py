@@ -107,30 +107,61 @@ def plot_binned(binned: pd.DataFrame, column: str, title: str) -> plt.Figure:
     return fig
 
 
-def ddpg_comparisons(games: pd.DataFrame, ddpg: str = "ddpg_full", other: str = "ddpg_no_uncertainty") -> dict:
-    """DDPG's captures as ratios of each baseline's, and full vs no-uncertainty significance.
+def paired_test(a: np.ndarray, b: np.ndarray) -> dict:
+    """Two policies' wins (bool) on the same games: the counts, the discordant pairs and the exact
+    McNemar p-value (a two-sided binomial test on the discordant games)."""
+    from scipy.stats import binomtest
 
-    Both variants play the same scenarios, so besides Fisher's exact test on the two capture
-    proportions (as the text would) the paired exact McNemar test on the discordant games is given.
+    only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
+    p = binomtest(only_a, only_a + only_b, 0.5).pvalue if only_a + only_b else 1.0
+    return {"games": int(len(a)), "wins_a": int(a.sum()), "wins_b": int(b.sum()),
+            "only_a": only_a, "only_b": only_b, "mcnemar_p": float(p)}
+
+
+def _label_order(label: str) -> tuple:
+    classes = ("behind", "side", "favourable")
+    return (classes.index(label), 0.0) if label in classes else (0, float(label.split("-")[0]))
+
+
+def condition_bins(games: pd.DataFrame, params: RecordPursuitParams) -> dict[str, np.ndarray]:
+    """Per condition, each game's bin label (distance and speed bins, angle classes), in row order."""
+    out = {}
+    for column in ("initial_distance", "target_speed"):
+        edges = bin_edges(column, params)
+        idx = np.clip(np.digitize(games[column].to_numpy(), edges, right=True) - 1, 0, len(edges) - 2)
+        out[column] = np.array([_bin_key(edges[i], edges[i + 1]) for i in idx], dtype=object)
+    out["angle_class"] = angle_class(games["initial_angle"].to_numpy())
+    return out
+
+
+def ddpg_comparisons(games: pd.DataFrame, params: RecordPursuitParams, ddpg: str = "ddpg_full",
+                     others: tuple[str, ...] = ("ddpg_no_covariance", "ddpg_no_uncertainty")) -> dict:
+    """DDPG's captures as ratios of each policy's, and full vs each ablated variant, paired.
+
+    All policies play the same scenarios, so the variants are compared game by game: the exact
+    McNemar test on the discordant games, overall and within each condition bin (Figure 11's
+    distance bins, the speed bins and the angle classes); Fisher's exact test on the two capture
+    proportions is kept for the text's unpaired reading.
     """
-    from scipy.stats import binomtest, fisher_exact
+    from scipy.stats import fisher_exact
 
-    wins = {p: games.loc[games["policy"] == p].sort_values("game_id")["outcome"].eq("win").to_numpy()
-            for p in dict.fromkeys(games["policy"])}
+    by_policy = {p: g.sort_values("game_id") for p, g in games.groupby("policy", sort=False)}
+    wins = {p: g["outcome"].eq("win").to_numpy() for p, g in by_policy.items()}
     out: dict = {}
     if ddpg not in wins:
         return out
     out["ratio"] = {p: float(wins[ddpg].sum() / max(w.sum(), 1)) for p, w in wins.items() if p != ddpg}
-    if other in wins:
+    bins = condition_bins(by_policy[ddpg], params)
+    for other in others:
+        if other not in wins:
+            continue
         a, b = wins[ddpg], wins[other]
         _, p_fisher = fisher_exact([[a.sum(), len(a) - a.sum()], [b.sum(), len(b) - b.sum()]], alternative="two-sided")
-        only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
-        p_mcnemar = binomtest(only_a, only_a + only_b, 0.5).pvalue if only_a + only_b else 1.0
-        out["full_vs_no_uncertainty"] = {
-            "captures_full": int(a.sum()), "captures_no_uncertainty": int(b.sum()),
-            "fisher_p": float(p_fisher), "mcnemar_p": float(p_mcnemar),
-            "only_full_wins": only_a, "only_no_uncertainty_wins": only_b,
-        }
+        row = {**paired_test(a, b), "fisher_p": float(p_fisher), "by": {}}
+        for condition, labels in bins.items():
+            order = sorted(set(labels.tolist()), key=_label_order)
+            row["by"][condition] = {str(lab): paired_test(a[labels == lab], b[labels == lab]) for lab in order}
+        out[f"full_vs_{other.removeprefix('ddpg_')}"] = row
     return out
 
 
@@ -161,17 +192,18 @@ def plot_heatmap(games: pd.DataFrame, policy: str, params: RecordPursuitParams) 
     return fig
 
 
-def plot_pair_by_distance(binned: pd.DataFrame, a: str, b: str) -> plt.Figure:
-    """Two policies' captures by initial distance (Figure 11: full vs no uncertainty)."""
-    fig, ax = plt.subplots(figsize=(6, 4))
-    width = (binned["bin_high"] - binned["bin_low"]).to_numpy() * 0.4
-    ax.bar(binned["bin_mid"] - width / 2, binned[a], width, label=a)
-    ax.bar(binned["bin_mid"] + width / 2, binned[b], width, label=b)
+def plot_variants_by_distance(binned: pd.DataFrame, variants: list[str]) -> plt.Figure:
+    """The DDPG variants' captures by initial distance (Figure 11: full vs ablated observations)."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    width = (binned["bin_high"] - binned["bin_low"]).to_numpy() * 0.8 / len(variants)
+    for i, name in enumerate(variants):
+        offset = (i - (len(variants) - 1) / 2) * width
+        ax.bar(binned["bin_mid"] + offset, binned[name], width, label=name)
     ax.plot(binned["bin_mid"], binned["capturable"], "k--", label="capturable (bound)")
     ax.set_xlabel(CONDITION_LABELS["initial_distance"])
     ax.set_ylabel("captures")
     ax.legend(fontsize=7)
-    ax.set_title("Full vs no-uncertainty observation (Figure 11)")
+    ax.set_title("Full vs ablated observations (Figure 11)")
     return fig
 
 

@@ -14,7 +14,9 @@ import numpy as np
 
 from stages.params import BaselineParams, GameParams
 from stages.simulate.dynamics import wrap_angle
-from stages.simulate.games import ObsKind
+from stages.simulate.games import OBS_LAYOUT, ObsKind
+
+_FULL = OBS_LAYOUT["full"]
 
 
 class Policy(Protocol):
@@ -30,9 +32,10 @@ class Policy(Protocol):
 
 def _geometry(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Relative target position r, target velocity v, pursuer velocity u, pursuer heading α."""
-    r = obs[:, 0:2] - obs[:, 14:16]
-    v = obs[:, 2:4]
-    u = obs[:, 16:18]
+    target, pursuer = obs[:, _FULL.target], obs[:, _FULL.pursuer]
+    r = target[:, :2] - pursuer[:, :2]
+    v = target[:, 2:]
+    u = pursuer[:, 2:]
     return r, v, u, np.arctan2(u[:, 1], u[:, 0])
 
 

@@ -117,23 +117,58 @@ def pursuer_estimate(p: np.ndarray, v: np.ndarray, noise: np.ndarray, game: Game
     return np.concatenate([p, v], axis=-1) + noise[:, NOISE_PURSUER] * sigma
 
 
-def convert_measurement(r: np.ndarray, b: np.ndarray, pursuer_pos_est: np.ndarray,
-                        game: GameParams) -> tuple[np.ndarray, np.ndarray]:
+def convert_measurement(r: np.ndarray, b: np.ndarray, pursuer_pos_est: np.ndarray, game: GameParams,
+                        predicted: np.ndarray | None = None, predicted_cov: np.ndarray | None = None,
+                        ) -> tuple[np.ndarray, np.ndarray]:
     """Range/bearing → Cartesian target position z with covariance R.
 
-    R is diag(σr², (r σθ)²) rotated to the line of sight, so the uncertainty ellipse follows the
-    measurement angle (Figure 1), plus the pursuer's own position variance (z is placed from the
-    pursuer's estimated position).
+    R is diag(σr², σ⊥²) rotated to the line of sight at angle β, so the uncertainty ellipse follows
+    it (Figure 1), plus the pursuer's own position variance (z is placed from the pursuer's
+    estimated position).
+
+    ``game.measurement_covariance_at`` picks how:
+
+    * ``predicted`` (default, consistent): ρ and β are the range and bearing of the filter's
+      ``predicted`` target position from the pursuer's estimate, so R does not depend on this
+      step's noise (a short noisy range no longer shrinks the cross-range variance). σ⊥² =
+      ρ²σθ² + σr²(σθ² + σ_turn²): the second-order terms that matter at short range, the range
+      error times the bearing error and times the angle σ_turn by which the line of sight from the
+      estimates differs from the true one (pursuer position σ and the prediction's cross-range
+      σ from ``predicted_cov``, over ρ; capped at 1 rad). z keeps the signed range (no clip at 0,
+      which biases short ranges). Without a prediction (the first measurement) ρ = |r|, β = b.
+    * ``measured`` (the earlier form, overconfident): ρ = max(r, 0), β = b, σ⊥² = ρ²σθ², and z at
+      the clipped range.
     """
-    r_pos = np.maximum(r, 0.0)
     c, s = np.cos(b), np.sin(b)
-    z = pursuer_pos_est + r_pos[:, None] * np.stack([c, s], axis=-1)
+    if game.measurement_covariance_at == "measured":
+        r_pos = np.maximum(r, 0.0)
+        z = pursuer_pos_est + r_pos[:, None] * np.stack([c, s], axis=-1)
+        rho, cb, sb = r_pos, c, s
+    else:
+        z = pursuer_pos_est + r[:, None] * np.stack([c, s], axis=-1)
+        if predicted is None:
+            rho, cb, sb = np.abs(r), c, s
+        else:
+            rel = predicted - pursuer_pos_est
+            rho = np.hypot(rel[:, 0], rel[:, 1])
+            beta = np.arctan2(rel[:, 1], rel[:, 0])
+            cb, sb = np.cos(beta), np.sin(beta)
     var_r = game.range_noise**2
-    var_t = (r_pos * np.deg2rad(game.azimuth_noise_deg)) ** 2
+    var_t = (rho * np.deg2rad(game.azimuth_noise_deg)) ** 2
+    if game.measurement_covariance_at == "predicted":
+        # Second-order terms that matter at short range: the range error times the bearing error,
+        # and times the angle by which the pursuer's own position error turns the line of sight
+        # (the filter only knows the line of sight from its estimated position).
+        across = game.pursuer_pos_sigma**2
+        if predicted_cov is not None:   # the prediction's own cross-range error turns it too
+            across = across + (sb * sb * predicted_cov[:, 0, 0] + cb * cb * predicted_cov[:, 1, 1]
+                               - 2 * sb * cb * predicted_cov[:, 0, 1])
+        turn_var = np.minimum(across / np.maximum(rho, 1e-9) ** 2, 1.0)
+        var_t = var_t + var_r * (np.deg2rad(game.azimuth_noise_deg) ** 2 + turn_var)
     R = np.empty((len(r), 2, 2))
-    R[:, 0, 0] = var_r * c * c + var_t * s * s
-    R[:, 1, 1] = var_r * s * s + var_t * c * c
-    R[:, 0, 1] = R[:, 1, 0] = (var_r - var_t) * c * s
+    R[:, 0, 0] = var_r * cb * cb + var_t * sb * sb
+    R[:, 1, 1] = var_r * sb * sb + var_t * cb * cb
+    R[:, 0, 1] = R[:, 1, 0] = (var_r - var_t) * cb * sb
     R[:, 0, 0] += game.pursuer_pos_sigma**2
     R[:, 1, 1] += game.pursuer_pos_sigma**2
     return z, R
@@ -149,15 +184,29 @@ def outcome(d: np.ndarray, t: np.ndarray, game: GameParams) -> np.ndarray:
 
 
 def reward(d_prev: np.ndarray, d: np.ndarray, t: np.ndarray, out: np.ndarray, game: GameParams) -> np.ndarray:
-    """Per-step reward (Eq. 8, or the closing-distance correction); terminal rewards replace it.
+    """Per-step reward of ``game.reward``, plus the terminal task reward.
 
-    ``seed``: −d (Eq. 8). ``closing``: d_prev − d, potential-based shaping with Φ = −d, which keeps
-    the capture game's optimal policy and removes the seed reward's pay-off for fleeing.
-    Terminal: capture_bonus − t on a win, −loss_penalty on either loss (Section 2.5).
+    Terminal task reward (Section 2.5): capture_bonus − t on a win, −loss_penalty on either loss.
+
+    * ``seed``: −d each step (Eq. 8); the terminal reward replaces the step's.
+    * ``closing``: d_prev − d, the distance closed this step; the terminal reward replaces it. This
+      is *not* potential-based shaping: with Φ = −d, d_prev − d = [γΦ(s′) − Φ(s)] + (1 − γ)Φ(s′),
+      i.e. exact shaping plus a per-step cost (1 − γ)·d, and the replaced terminal step drops the
+      shaping's terminal term. It changes the task (mildly, towards "stay close"), so it carries
+      no optimal-policy guarantee.
+    * ``potential``: exact potential-based shaping (Ng et al. 1999) of the terminal task reward,
+      F = γΦ(s′) − Φ(s) with Φ = −d and Φ = 0 at every terminal state: d_prev − γ·d each step,
+      d_prev + the terminal task reward on the last one. Along any game the discounted shaping
+      telescopes to d₀, the same for every policy, so the optimal policy of the task is kept.
+      γ is ``game.shaping_gamma`` (training sets it to the learner's discount).
     """
+    terminal = out != RUNNING
+    task = np.where(out == WIN, game.capture_bonus - t, np.where(terminal, -game.loss_penalty, 0.0))
+    if game.reward == "potential":
+        shaping = np.where(terminal, d_prev, d_prev - game.shaping_gamma * d)
+        return shaping + task
     r = -d if game.reward == "seed" else d_prev - d
-    r = np.where(out == WIN, game.capture_bonus - t, r)
-    return np.where((out == MAX_DIST_LOSS) | (out == TIMEOUT_LOSS), -game.loss_penalty, r)
+    return np.where(terminal, task, r)
 
 
 def initial_conditions(pursuer_pos: np.ndarray, target_pos: np.ndarray, target_heading: np.ndarray,

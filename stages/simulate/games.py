@@ -6,6 +6,7 @@ noise block drawn at reset), so a game replays alone, in any batch, and in the e
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -15,12 +16,59 @@ from stages.params import GameParams
 from stages.simulate import dynamics as dyn
 from stages.simulate.tracker import BatchTracker, covariance_tril, initial_track, make_filter
 
-ObsKind = Literal["full", "no_uncertainty"]
-OBS_DIM = {"full": 18, "no_uncertainty": 4}
+ObsKind = Literal["full", "no_covariance", "no_uncertainty"]
+
+
+@dataclass(frozen=True)
+class ObsLayout:
+    """Where each part sits in an observation of one kind (slices of its columns; None: absent).
+
+    target: the target estimate (x, y[, vx, vy]); cov: the 10 lower-triangular covariance entries;
+    pursuer: the pursuer's self-estimate (x, y[, vx, vy]).
+    """
+
+    dim: int
+    target: slice
+    pursuer: slice
+    cov: slice | None = None
+
+    @property
+    def has_velocity(self) -> bool:
+        return self.target.stop - self.target.start == 4
+
+
+# full (18): target estimate 0–3, covariance 4–13, pursuer estimate 14–17 (DESIGN.md §2).
+# no_covariance (8): the same without the covariance — the ablation of the uncertainty alone.
+# no_uncertainty (4): target and pursuer estimated positions only (the text's variant).
+OBS_LAYOUT: dict[str, ObsLayout] = {
+    "full": ObsLayout(18, target=slice(0, 4), cov=slice(4, 14), pursuer=slice(14, 18)),
+    "no_covariance": ObsLayout(8, target=slice(0, 4), pursuer=slice(4, 8)),
+    "no_uncertainty": ObsLayout(4, target=slice(0, 2), pursuer=slice(2, 4)),
+}
+OBS_DIM = {kind: layout.dim for kind, layout in OBS_LAYOUT.items()}
 
 # Columns a scenario needs (see stages.simulate.scenarios.SCENARIO_SCHEMA).
 SCENARIO_STATE = ("seed", "pursuer_x", "pursuer_y", "pursuer_heading", "pursuer_speed",
                   "target_x", "target_y", "target_heading", "target_speed")
+
+
+# The steps table's columns that hold an observation (stages.record.rollout.STEPS_SCHEMA).
+OBSERVATION_COLUMNS = ("est_x", "est_y", "est_vx", "est_vy", "cov",
+                       "pursuer_est_x", "pursuer_est_y", "pursuer_est_vx", "pursuer_est_vy")
+
+
+def observation_from_steps(cols, kind: ObsKind = "full") -> np.ndarray:
+    """The observations a policy saw, rebuilt from steps-table (or snapshot) columns, laid out as
+    ``OBS_LAYOUT[kind]`` — what :meth:`PursuitGames.observe` returned at those decisions."""
+    target = np.stack([np.asarray(cols[c], dtype=np.float64) for c in OBSERVATION_COLUMNS[:4]], axis=-1)
+    pursuer = np.stack([np.asarray(cols[c], dtype=np.float64) for c in OBSERVATION_COLUMNS[5:]], axis=-1)
+    if kind == "no_uncertainty":
+        return np.concatenate([target[:, :2], pursuer[:, :2]], axis=-1)
+    if kind == "no_covariance":
+        return np.concatenate([target, pursuer], axis=-1)
+    cov = np.asarray(np.stack(list(cols["cov"])) if np.asarray(cols["cov"]).dtype == object else cols["cov"],
+                     dtype=np.float64).reshape(len(target), 10)
+    return np.concatenate([target, cov, pursuer], axis=-1)
 
 
 def noise_blocks(seeds: np.ndarray, game: GameParams) -> np.ndarray:
@@ -121,20 +169,24 @@ class PursuitGames:
 
     def observe(self, kind: ObsKind = "full", slots: slice | None = None) -> np.ndarray:
         """Observations of the games in ``slots`` (default: the live ones, slot order), physical
-        units: full (18) or no_uncertainty (4), DESIGN.md §2."""
+        units, laid out as ``OBS_LAYOUT[kind]``."""
         m = self.live if slots is None else slots
         x = self.tracker.x[m]
         if kind == "no_uncertainty":
             return np.concatenate([x[:, :2], self.pursuer_est[m, :2]], axis=-1)
+        if kind == "no_covariance":
+            return np.concatenate([x, self.pursuer_est[m]], axis=-1)
         return np.concatenate([x, covariance_tril(self.tracker.P[m]), self.pursuer_est[m]], axis=-1)
 
     # -- dynamics ---------------------------------------------------------------------------
-    def _measure(self, m: slice, rows: np.ndarray) -> None:
-        """Measure the games in slots ``m`` with their noise ``rows`` for the current step."""
+    def _measure(self, m: slice, rows: np.ndarray, predicted: np.ndarray | None = None,
+                 predicted_cov: np.ndarray | None = None) -> None:
+        """Measure the games in slots ``m`` with their noise ``rows`` for the current step;
+        ``predicted`` is the filter's predicted target position (none at the first measurement)."""
         self.pursuer_est[m] = dyn.pursuer_estimate(self.p[m], dyn.velocity(self.h[m], self.s[m]), rows, self.game)
         self.range[m], self.bearing[m] = dyn.measure(self.p[m], self.q[m, :2], rows, self.game)
         self.z[m], self.R[m] = dyn.convert_measurement(self.range[m], self.bearing[m],
-                                                       self.pursuer_est[m, :2], self.game)
+                                                       self.pursuer_est[m, :2], self.game, predicted, predicted_cov)
 
     def step(self, actions: np.ndarray) -> np.ndarray:
         """Advance the live games with ``actions`` (n_live, 2), in slot order.
@@ -156,7 +208,7 @@ class PursuitGames:
         d_prev = self.d[m].copy()
         self.d[m] = dyn.separation(self.p[m], self.q[m, :2])
         self.tracker.predict(m)
-        self._measure(m, rows)
+        self._measure(m, rows, self.tracker.x[m, :2], self.tracker.P[m, :2, :2])
         self.tracker.update(self.z[m], self.R[m], m)
         t = self.k[m] * self.game.dt
         out = dyn.outcome(self.d[m], t, self.game)

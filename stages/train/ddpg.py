@@ -15,7 +15,7 @@ from typing import Any, Callable
 import gymnasium as gym
 import numpy as np
 import torch as th
-from stable_baselines3 import DDPG
+from stable_baselines3 import TD3
 from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
@@ -25,12 +25,15 @@ from stages.params import BaselineParams, GameParams, TrainPursuitParams
 from stages.record.rollout import play_games
 from stages.simulate.baselines import make_baselines
 from stages.simulate.env import PursuitEnv
-from stages.simulate.games import OBS_DIM, ObsKind
+from stages.simulate.games import OBS_DIM, OBS_LAYOUT, ObsKind
 from stages.train.pursuit_policy import PursuitFeatures, PursuitPolicy
 
 log = logging.getLogger(__name__)
 
-VARIANT_OBS: dict[str, ObsKind] = {"full": "full", "no_uncertainty": "no_uncertainty"}
+# full: the text's agent; no_covariance: the same without the 10 covariance entries (the ablation of
+# the uncertainty information alone); no_uncertainty: the text's 4-d positions-only variant.
+VARIANT_OBS: dict[str, ObsKind] = {"full": "full", "no_covariance": "no_covariance",
+                                   "no_uncertainty": "no_uncertainty"}
 
 
 class ModelFileError(ValueError):
@@ -42,7 +45,7 @@ class DDPGPolicy:
     """The policy interface of the baselines over an SB3 DDPG model (deterministic actor)."""
 
     name: str
-    model: DDPG
+    model: TD3
     obs_kind: ObsKind
 
     @property
@@ -56,9 +59,11 @@ class DDPGPolicy:
         return self.model.policy.unscale_action(scaled).astype(np.float64)
 
 
-class GuidedDDPG(DDPG):
-    """SB3 DDPG whose warm-up steps (``learning_starts``) follow a guidance law plus the usual
-    exploration noise, instead of uniform random actions.
+class GuidedDDPG(TD3):
+    """SB3's TD3 class configured as DDPG by default (one critic, no policy delay, no target-policy
+    smoothing: exactly how SB3's own ``DDPG`` subclass sets it up), with TD3's additions as params,
+    and warm-up steps (``learning_starts``) that may follow a guidance law plus the usual
+    exploration noise instead of uniform random actions.
 
     DDPG is off-policy, so these transitions are ordinary replay data; they seed the buffer with
     captures, which random actions by a 4×-slower pursuer almost never make. The law reads the full
@@ -81,14 +86,25 @@ class GuidedDDPG(DDPG):
         return self.policy.unscale_action(scaled), scaled
 
 
-def split_validation(scenarios: dict[str, np.ndarray], n_val: int) -> tuple[dict, dict]:
-    """The first ``n_val`` train scenarios become the fixed validation set; the rest train."""
+def split_validation(scenarios: dict[str, np.ndarray], n_val: int, n_select: int = 0) -> tuple[dict, dict, dict]:
+    """The first ``n_val`` train scenarios become the fixed validation set (it picks the checkpoint),
+    the next ``n_select`` the selection set (it scores the kept checkpoint once, to choose defaults
+    on); the rest train."""
     n = len(scenarios["seed"])
-    if n_val >= n:
-        raise ValueError(f"train.pursuit.eval_games ({n_val}) must be < the train scenarios ({n})")
-    val = {k: np.asarray(v)[:n_val] for k, v in scenarios.items()}
-    train = {k: np.asarray(v)[n_val:] for k, v in scenarios.items()}
-    return train, val
+    if n_val + n_select >= n:
+        raise ValueError(f"train.pursuit.eval_games + select_games ({n_val} + {n_select}) must be < the train "
+                         f"scenarios ({n})")
+    cut = {k: np.asarray(v) for k, v in scenarios.items()}
+    val = {k: v[:n_val] for k, v in cut.items()}
+    select = {k: v[n_val:n_val + n_select] for k, v in cut.items()}
+    train = {k: v[n_val + n_select:] for k, v in cut.items()}
+    return train, val, select
+
+
+def capture_rate(policy: "DDPGPolicy", scenarios: dict[str, np.ndarray], game: GameParams) -> float:
+    """Share of ``scenarios`` the policy captures (batched simulator, no step records)."""
+    games = play_games(policy, scenarios, game, record_steps=False).games
+    return float((games["outcome"] == "win").mean())
 
 
 def _action_noise(params: TrainPursuitParams, n_envs: int) -> Any:
@@ -99,11 +115,31 @@ def _action_noise(params: TrainPursuitParams, n_envs: int) -> Any:
     return VectorizedActionNoise(base, n_envs) if n_envs > 1 else base
 
 
+def _learning_rate(params: TrainPursuitParams) -> float | Callable[[float], float]:
+    if params.learning_rate_final <= 0:
+        return params.learning_rate
+    lr0, lr1 = params.learning_rate, params.learning_rate_final
+    return lambda remaining: lr1 + (lr0 - lr1) * remaining      # SB3 passes 1 → 0 over training
+
+
+def _td3_levers(params: TrainPursuitParams) -> dict[str, Any]:
+    if params.target_policy_noise > 0:
+        smoothing = {"target_policy_noise": params.target_policy_noise, "target_noise_clip": params.target_noise_clip}
+    else:  # SB3's DDPG: a clip of 0 zeroes the noise (its std must stay > 0)
+        smoothing = {"target_policy_noise": 0.1, "target_noise_clip": 0.0}
+    return {"policy_delay": params.policy_delay, **smoothing}
+
+
+def training_game(params: TrainPursuitParams, game: GameParams) -> GameParams:
+    """The game as training pays it: train.pursuit's reward, terminal values and discount."""
+    return dataclasses.replace(game, reward=params.reward, capture_bonus=params.capture_bonus,
+                               loss_penalty=params.loss_penalty, shaping_gamma=params.gamma)
+
+
 def make_model(params: TrainPursuitParams, game: GameParams, obs_kind: ObsKind,
-               train_scenarios: dict[str, np.ndarray]) -> DDPG:
-    """DDPG with the Table 8 policy on ``n_envs`` envs over the train scenarios."""
-    train_game = dataclasses.replace(game, reward=params.reward, capture_bonus=params.capture_bonus,
-                                     loss_penalty=params.loss_penalty)
+               train_scenarios: dict[str, np.ndarray]) -> GuidedDDPG:
+    """DDPG (or TD3, by its levers) with the Table 8 policy on ``n_envs`` envs over the train scenarios."""
+    train_game = training_game(params, game)
     scale = params.reward_scale
 
     def make_env() -> gym.Env:
@@ -111,17 +147,18 @@ def make_model(params: TrainPursuitParams, game: GameParams, obs_kind: ObsKind,
         return gym.wrappers.TransformReward(env, lambda r: r * scale)
 
     env = make_vec_env(make_env, n_envs=params.n_envs, seed=params.seed, vec_env_cls=DummyVecEnv)
-    transform = params.obs_transform if obs_kind == "full" else "scaled"
+    transform = params.obs_transform if OBS_LAYOUT[obs_kind].has_velocity else "scaled"
     model = GuidedDDPG(
         PursuitPolicy, env,
-        learning_rate=params.learning_rate, buffer_size=params.buffer_size,
+        learning_rate=_learning_rate(params), buffer_size=params.buffer_size,
         learning_starts=params.learning_starts, batch_size=params.batch_size, tau=params.tau,
         gamma=params.gamma, n_steps=params.n_steps, train_freq=(params.train_freq, "step"), gradient_steps=params.gradient_steps,
         action_noise=_action_noise(params, params.n_envs),
         policy_kwargs={"net_arch": list(params.hidden), "batch_norm": params.batch_norm,
+                       "n_critics": 2 if params.twin_critics else 1,
                        "features_extractor_class": PursuitFeatures,
                        "features_extractor_kwargs": {"transform": transform}},
-        seed=params.seed, device="cpu", verbose=0,
+        seed=params.seed, device="cpu", verbose=0, **_td3_levers(params),
     )
     if params.warmup_policy != "random":
         model.warmup_policy = make_baselines(BaselineParams(policies=(params.warmup_policy,)), game)[0]
@@ -133,6 +170,7 @@ class TrainingLog:
     """Validation curve: one row per evaluation."""
 
     rows: list[dict[str, float]] = field(default_factory=list)
+    select_capture_rate: float = float("nan")
     best_capture_rate: float = -1.0
     best_step: int = 0
     best_state: dict[str, Any] | None = None
@@ -190,16 +228,18 @@ class ValidationCallback(BaseCallback):
 
 def train_ddpg(params: TrainPursuitParams, game: GameParams, variant: str, scenarios: dict[str, np.ndarray],
                on_eval: Callable[[dict[str, float]], None] | None = None,
-               progress: Callable[[int], None] | None = None) -> tuple[DDPG, TrainingLog]:
+               progress: Callable[[int], None] | None = None) -> tuple[GuidedDDPG, TrainingLog]:
     """Train one variant; returns the model (best validation weights if ``keep_best``) and its log."""
     th.set_num_threads(params.torch_threads)
     obs_kind = VARIANT_OBS[variant]
-    train, val = split_validation(scenarios, params.eval_games)
+    train, val, select = split_validation(scenarios, params.eval_games, params.select_games)
     model = make_model(params, game, obs_kind, train)
     callback = ValidationCallback(val, game, obs_kind, params.eval_every, params.keep_best, on_eval, progress)
     model.learn(total_timesteps=params.total_timesteps, callback=callback)
     if params.keep_best and callback.log.best_state is not None:
         model.policy.load_state_dict(callback.log.best_state)
+    if params.select_games:
+        callback.log.select_capture_rate = capture_rate(DDPGPolicy("select", model, obs_kind), select, game)
     return model, callback.log
 
 
@@ -212,7 +252,7 @@ def load_policy(path: Path, name: str, obs_kind: ObsKind) -> DDPGPolicy:
     if not zipfile.is_zipfile(path):
         raise ModelFileError(f"{path}: not an SB3 model zip (corrupt or wrong file)")
     try:
-        model = DDPG.load(path, device="cpu", custom_objects={"policy_class": PursuitPolicy})
+        model = GuidedDDPG.load(path, device="cpu", custom_objects={"policy_class": PursuitPolicy})
     except Exception as exc:  # SB3 raises many kinds on a damaged zip
         raise ModelFileError(f"{path}: cannot load the SB3 model ({type(exc).__name__}: {exc})") from None
     got = model.observation_space.shape[0]

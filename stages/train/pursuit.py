@@ -1,6 +1,6 @@
 """Stage train_pursuit@<variant>: SB3 DDPG on the train scenarios, one model per variant.
 
-    python -m stages.train.pursuit --variant full|no_uncertainty
+    python -m stages.train.pursuit --variant full|no_covariance|no_uncertainty
 
 Reads data/simulate/pursuit_train.parquet and params.yaml (simulate.pursuit.game, train.pursuit);
 writes data/train/pursuit_<variant>.zip (SB3 format, written atomically),
@@ -52,6 +52,7 @@ def main() -> None:
         "steps": last["step"], "updates": last["updates"],
         "best_val_capture_rate": history.best_capture_rate, "best_step": history.best_step,
         "final_val_capture_rate": last["val_capture_rate"], "val_games": params.eval_games,
+        "select_capture_rate": history.select_capture_rate, "select_games": params.select_games,
     })
     artifacts.write_json({"train_minutes": last["wall_min"]},          # wall clock: not a metric
                          artifacts.DATA_DIR / "train" / f"pursuit_{variant}_timings.json")

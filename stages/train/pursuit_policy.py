@@ -22,6 +22,8 @@ from stable_baselines3.td3.policies import Actor, TD3Policy
 from stable_baselines3.common.policies import ContinuousCritic
 from torch import nn
 
+from stages.simulate.games import OBS_LAYOUT
+
 # Hooked layers of the actor: 400 + 300 post-ReLU, 2 post-tanh = 702 activations (Figure 15).
 ACTIVATION_LAYERS = ("mu.relu1", "mu.relu2", "mu.tanh")
 ACTIVATION_DIM = 702
@@ -33,36 +35,48 @@ POS_SCALE, SPEED_SCALE, RANGE_SCALE = 1200.0, 8.0, 1000.0
 class PursuitFeatures(BaseFeaturesExtractor):
     """Fixed (parameter-free) transform of the physical observation.
 
-    ``egocentric`` (full obs only): the target's position and velocity relative to the pursuer
-    in the pursuer's heading frame (heading = direction of its estimated velocity), the unit
-    line-of-sight vector in that frame, the pursuer's speed, the range, and the 10 covariance
-    entries on a signed log scale: 18 features.
+    ``egocentric`` (observations with velocities: full, no_covariance): the target's position and
+    velocity relative to the pursuer in the pursuer's heading frame (heading = direction of its
+    estimated velocity), the unit line-of-sight vector in that frame, the pursuer's speed, the
+    range (8 features), then the 10 covariance entries on a signed log scale where the observation
+    has them (full: 18 features).
     ``scaled``: the raw observation divided by fixed physical scales (covariance on a signed log
     scale).
     """
 
     def __init__(self, observation_space: gym.spaces.Box, transform: str = "egocentric"):
         obs_dim = observation_space.shape[0]
-        if transform == "egocentric" and obs_dim != 18:
-            raise ValueError(f"the egocentric transform needs the 18-d observation, got {obs_dim}-d")
+        layouts = {layout.dim: layout for layout in OBS_LAYOUT.values()}
+        if obs_dim not in layouts:
+            raise ValueError(f"no observation kind has {obs_dim} columns (known: {sorted(layouts)})")
+        layout = layouts[obs_dim]
         if transform not in ("egocentric", "scaled"):
             raise ValueError(f"transform must be 'egocentric' or 'scaled', got {transform!r}")
-        super().__init__(observation_space, features_dim=18 if transform == "egocentric" else obs_dim)
+        if transform == "egocentric" and not layout.has_velocity:
+            raise ValueError(f"the egocentric transform needs velocities in the observation, got {obs_dim}-d")
+        n_cov = 0 if layout.cov is None else 10
+        super().__init__(observation_space, features_dim=8 + n_cov if transform == "egocentric" else obs_dim)
         self.transform = transform
-        self.obs_dim = obs_dim
+        self.layout = layout
 
     @staticmethod
     def _signed_log(x: th.Tensor) -> th.Tensor:
         return th.sign(x) * th.log1p(x.abs()) / 10.0
 
+    def _scaled_state(self, part: th.Tensor) -> list[th.Tensor]:
+        out = [part[:, :2] / POS_SCALE]
+        if part.shape[1] == 4:
+            out.append(part[:, 2:4] / SPEED_SCALE)
+        return out
+
     def forward(self, obs: th.Tensor) -> th.Tensor:
+        lay = self.layout
+        target, pursuer = obs[:, lay.target], obs[:, lay.pursuer]
+        cov = [] if lay.cov is None else [self._signed_log(obs[:, lay.cov])]
         if self.transform == "scaled":
-            if self.obs_dim == 4:
-                return obs / POS_SCALE
-            return th.cat([obs[:, 0:2] / POS_SCALE, obs[:, 2:4] / SPEED_SCALE, self._signed_log(obs[:, 4:14]),
-                           obs[:, 14:16] / POS_SCALE, obs[:, 16:18] / SPEED_SCALE], dim=1)
-        rel = obs[:, 0:2] - obs[:, 14:16]
-        u = obs[:, 16:18]
+            return th.cat([*self._scaled_state(target), *cov, *self._scaled_state(pursuer)], dim=1)
+        rel = target[:, :2] - pursuer[:, :2]
+        u = pursuer[:, 2:4]
         speed = th.linalg.vector_norm(u, dim=1, keepdim=True)
         c, s = (u / speed.clamp_min(1e-6)).unbind(1)
         c = th.where(speed[:, 0] > 1e-6, c, th.ones_like(c))
@@ -74,8 +88,8 @@ class PursuitFeatures(BaseFeaturesExtractor):
         rng = th.linalg.vector_norm(rel, dim=1, keepdim=True)
         rel_body = body(rel)
         los = rel_body / rng.clamp_min(1e-6)  # the target's direction off the nose (cos, sin)
-        return th.cat([rel_body / RANGE_SCALE, los, body(obs[:, 2:4]) / SPEED_SCALE, speed / 2.0,
-                       rng / RANGE_SCALE, self._signed_log(obs[:, 4:14])], dim=1)
+        return th.cat([rel_body / RANGE_SCALE, los, body(target[:, 2:4]) / SPEED_SCALE, speed / 2.0,
+                       rng / RANGE_SCALE, *cov], dim=1)
 
 
 def mlp(in_dim: int, out_dim: int, hidden: tuple[int, int], batch_norm: bool, squash: bool) -> nn.Sequential:
@@ -138,3 +152,12 @@ class PursuitPolicy(TD3Policy):
 
     def _get_constructor_parameters(self) -> dict[str, Any]:
         return {**super()._get_constructor_parameters(), "batch_norm": self.batch_norm}
+
+
+def actor_inputs(obs: np.ndarray, transform: str = "egocentric") -> np.ndarray:
+    """What the actor's first layer sees for physical observations (N, obs_dim): the fixed
+    :class:`PursuitFeatures` transform, as float32 (N, features)."""
+    obs = np.asarray(obs)
+    space = gym.spaces.Box(-np.inf, np.inf, (obs.shape[1],), dtype=np.float32)
+    with th.no_grad():
+        return PursuitFeatures(space, transform)(th.as_tensor(obs, dtype=th.float32)).numpy()

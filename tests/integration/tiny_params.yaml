@@ -28,3 +28,4 @@ train:
     n_envs: 1
     eval_every: 150
     eval_games: 5
+    select_games: 5

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from scipy.stats import entropy
 
-from stages.cluster.commitment import (compare_groups, horizon_entropies, horizon_starts, prepare_channels,
+from stages.cluster.commitment import (compare_groups, length_controlled, horizon_entropies, horizon_starts, prepare_channels,
                                        volatility_curve)
 
 
@@ -68,3 +68,48 @@ def test_mann_whitney_direction_p_values_and_effect_sizes():
     assert a["rank_biserial"] == pytest.approx(2 * a["prob_superiority"] - 1)
     assert res["timeout_loss_gt_win"]["p_value"] > 0.99
     assert res["win_gt_nope"]["p_value"] is None and res["win_gt_nope"]["n_b"] == 0
+
+
+def test_length_normalised_commitment_removes_the_constant_channel_log_length():
+    """A constant non-zero channel scores log |τ| under Eq. 12: longer items look less committed for
+    nothing. Divided by log |τ| it scores 1 whatever the length."""
+    for steps in (10, 100, 400):
+        curve = volatility_curve(np.ones((steps, 3)), horizon_step=5)
+        assert curve.commitment == pytest.approx(-3 * np.log(steps))
+        assert curve.normalised_commitment == pytest.approx(-3.0)
+        assert curve.normalised_volatility[0] == pytest.approx(3.0)
+    one = volatility_curve(np.ones((1, 2)))
+    assert one.normalised_commitment == 0.0                          # |τ| = 1: log 1 = 0, defined as 0
+
+
+def test_length_controlled_comparison_sees_through_a_pure_length_effect():
+    """Constructed: the value depends on length only, and group a is short. The raw test says a > b;
+    within length strata and at equal log length there is no difference."""
+    rng = np.random.default_rng(0)
+    n = 2000
+    lengths = np.r_[rng.integers(20, 300, n // 2), rng.integers(100, 500, n // 2)]
+    groups = np.array(["a"] * (n // 2) + ["b"] * (n // 2))
+    values = -np.log(lengths) + 0.05 * rng.standard_normal(n)       # shorter → "more committed"
+    raw = compare_groups(values, groups, [("a", "b")])["a_gt_b"]
+    assert raw["p_value"] < 1e-20
+    res = length_controlled(values, groups, lengths, "a", "b", strata=(0, 150, 300, 500))
+    reg = res["regression_on_log_length"]
+    assert abs(reg["coef_group"]) < 0.01 and reg["p_group"] > 0.01
+    assert reg["coef_log_length"] == pytest.approx(-1.0, abs=0.02)
+    # within the stratum where both groups' lengths are alike (uniform on 150–300) it finds nothing
+    mid = res["strata"]["150-300"]
+    assert mid["n_a"] > 100 and mid["n_b"] > 100
+    assert mid["p_value"] > 0.01 and mid["prob_superiority"] == pytest.approx(0.5, abs=0.06)
+    assert res["strata"]["300-500"]["n_a"] == 0 and res["strata"]["300-500"]["p_value"] is None
+
+
+def test_length_controlled_keeps_a_real_group_effect():
+    rng = np.random.default_rng(1)
+    n = 1000
+    lengths = rng.integers(20, 500, n)
+    groups = np.where(rng.random(n) < 0.5, "a", "b")
+    values = -np.log(lengths) + 0.5 * (groups == "a") + 0.1 * rng.standard_normal(n)
+    res = length_controlled(values, groups, lengths, "a", "b", strata=(0, 250, 500))
+    assert res["regression_on_log_length"]["coef_group"] == pytest.approx(0.5, abs=0.03)
+    assert res["regression_on_log_length"]["p_group"] < 1e-20
+    assert all(r["p_value"] < 1e-10 for r in res["strata"].values())

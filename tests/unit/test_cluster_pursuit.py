@@ -12,7 +12,7 @@ from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
 from stages.cluster.pursuit import ACTIVATIONS_SCHEMA, COMMITMENT_SCHEMA, STRATEGIES_SCHEMA, iter_activations
-from stages.cluster.pursuit_analysis import OUTCOMES, introspect
+from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
 from stages.params import ClusterPursuitParams, EmbeddingParams, KChoiceParams
 
 
@@ -66,7 +66,15 @@ def test_introspect_tables_metrics_and_figures(tmp_path):
     b = assemble(acts, 8)
     a = assemble(((g, np.c_[t["accel"][:-1], t["dphi"][:-1]]) for g, t in tracks.items()), 8)
     ids, curves = commitments(acts, 20, (700, 701))
-    res = introspect(b, a, games, tracks, ids, curves, params)
+    rng = np.random.default_rng(3)
+    inputs_by_game = {g: m[:, :18].astype(np.float32) + 0.01 * rng.standard_normal((len(m), 18)).astype(np.float32)
+                      for g, m in acts}
+    inputs = assemble(iter(inputs_by_game.items()), 8)
+    probe_ids = list(range(0, 40, 4))
+    probe = ProbeRows(np.concatenate([inputs_by_game[g] for g in probe_ids]),
+                      np.concatenate([acts[g][1] for g in probe_ids]).astype(np.float32),
+                      np.concatenate([np.full(len(acts[g][1]), g) for g in probe_ids]))
+    res = introspect(b, a, games, tracks, ids, curves, params, inputs, probe)
     s, summary = res.strategies, res.summary
     assert s.columns.tolist() == STRATEGIES_SCHEMA.arrow.names and len(s) == 40
     artifacts.write(pa.Table.from_pandas(s, preserve_index=False), "c/s", STRATEGIES_SCHEMA, root=tmp_path)
@@ -79,6 +87,16 @@ def test_introspect_tables_metrics_and_figures(tmp_path):
     sb = m["separability"]["behaviours"]               # planted: behaviours know win vs loss (not which loss)
     assert sb["knn_accuracy"] > sb["majority_share"] + 0.2
     assert m["commitment"]["mann_whitney"]["win_gt_timeout_loss"]["p_value"] is not None
+    lc = m["commitment"]["length_controlled"]["commitment"]["win_gt_max_dist_loss"]
+    assert lc["regression_on_log_length"]["n"] == int((games["outcome"] != "timeout_loss").sum())
+    assert set(m["commitment"]["length_normalised"]) == {"median_by_outcome", "mann_whitney"}
+    # the planted inputs copy the channels that carry the kind: they separate as well as the behaviours
+    si = m["separability"]["inputs"]
+    assert si["knn_accuracy"] > si["majority_share"] + 0.2
+    iv = m["inputs_vs_behaviours"]
+    assert iv["linear_probe"]["r2_by_layer"]["hidden1"] > 0.2     # its first 18 channels are the inputs
+    assert -1.0 <= iv["strategy_ari_inputs_vs_behaviours"] <= 1.0
+    assert iv["outcome_classifier"]["accuracy_inputs"] is not None
     wins = s.loc[s["outcome"] == "win", "strategy_label"]
     assert (wins != "no capture").all()
     picks = gallery_picks(s, 3, seed=0)
@@ -87,7 +105,9 @@ def test_introspect_tables_metrics_and_figures(tmp_path):
     frame = s.merge(res.commitment[["game_id", "commitment"]], on="game_id")
     sep = m["separability"]
     pf = pursuit_figures
-    for name, fig in {"17": pf.umap_by_outcome(s, sep["behaviours"], sep["actions"]),
+    frame = frame.merge(res.commitment[["game_id", "normalised_commitment", "steps"]], on="game_id")
+    for name, fig in {"17": pf.umap_by_outcome(s, sep["behaviours"], sep["actions"], sep["inputs"]),
+                      "24b": pf.commitment_vs_length(frame),
                       "18": figures.elbow(res.elbow),
                       "19": figures.strategy_outcomes(summary, OUTCOMES, pf.OUTCOME_COLOURS, count_column="games"),
                       "20": pf.umap_by_strategy(s, summary, res.clusterer.cluster_centers_),

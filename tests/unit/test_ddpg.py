@@ -15,12 +15,12 @@ from stages.record.activations import activation_schema, recording, write_by_gam
 from stages.record.hooks import named_module
 from stages.record.rollout import play_games
 from stages.simulate.scenarios import make_scenario_sets
-from stages.train.ddpg import DDPGPolicy, ModelFileError, load_policy, make_model, train_ddpg
+from stages.train.ddpg import DDPGPolicy, ModelFileError, load_policy, make_model, split_validation, train_ddpg
 from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
 
 GAME = GameParams(max_steps=60)
 TINY = TrainPursuitParams(total_timesteps=200, learning_starts=50, buffer_size=2000, n_envs=2,
-                          eval_every=100, eval_games=4, hidden=(400, 300), batch_norm=True)
+                          eval_every=100, eval_games=4, select_games=4, hidden=(400, 300), batch_norm=True)
 
 
 @pytest.fixture(scope="module")
@@ -90,6 +90,44 @@ def test_tiny_learn_runs_and_logs(scenarios):
     assert model._n_updates > 0
     assert [r["step"] for r in history.rows][-1] == model.num_timesteps
     assert 0.0 <= history.best_capture_rate <= 1.0
+    assert 0.0 <= history.select_capture_rate <= 1.0
+
+
+def test_validation_selection_and_train_split_are_disjoint(scenarios):
+    train, val, select = split_validation(scenarios["train"], 4, 5)
+    ids = [set(part["game_id"].tolist()) for part in (train, val, select)]
+    assert [len(i) for i in ids] == [15, 4, 5]
+    assert not (ids[0] & ids[1]) and not (ids[0] & ids[2]) and not (ids[1] & ids[2])
+    with pytest.raises(ValueError, match="select_games"):
+        split_validation(scenarios["train"], 20, 4)
+
+
+def test_no_covariance_variant_sees_the_same_state_without_the_covariance(scenarios):
+    full = make_model(TINY, GAME, "full", scenarios["train"])
+    ablated = make_model(TINY, GAME, "no_covariance", scenarios["train"])
+    assert _linear_shapes(ablated.policy.actor.mu)[0] == (8, 400)
+    assert ablated.policy.actor.features_extractor.transform == "egocentric"
+    obs_full = np.random.default_rng(4).normal(0, 300, (6, 18))
+    obs_ablated = np.concatenate([obs_full[:, 0:4], obs_full[:, 14:18]], axis=1)
+    f_full = full.policy.actor.features_extractor(th.as_tensor(obs_full, dtype=th.float32))
+    f_abl = ablated.policy.actor.features_extractor(th.as_tensor(obs_ablated, dtype=th.float32))
+    th.testing.assert_close(f_abl, f_full[:, :8])     # exactly the 8 state features, covariance removed
+
+
+def test_td3_levers_and_ddpg_default(scenarios):
+    ddpg = make_model(TINY, GAME, "full", scenarios["train"])
+    assert ddpg.policy.critic.n_critics == 1 and ddpg.policy_delay == 1 and ddpg.target_noise_clip == 0.0
+    td3 = make_model(dataclasses.replace(TINY, twin_critics=True, policy_delay=2, target_policy_noise=0.2),
+                     GAME, "full", scenarios["train"])
+    assert td3.policy.critic.n_critics == 2 and td3.policy_delay == 2
+    assert td3.target_policy_noise == 0.2 and td3.target_noise_clip == 0.5
+
+
+def test_learning_rate_decays_linearly_when_asked(scenarios):
+    m = make_model(dataclasses.replace(TINY, learning_rate=1e-3, learning_rate_final=1e-4), GAME, "full",
+                   scenarios["train"])
+    assert m.lr_schedule(1.0) == pytest.approx(1e-3) and m.lr_schedule(0.0) == pytest.approx(1e-4)
+    assert m.lr_schedule(0.5) == pytest.approx(5.5e-4)
 
 
 def test_warmup_policy_fills_buffer_with_guided_actions(scenarios):

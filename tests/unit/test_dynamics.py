@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import dataclasses
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -178,6 +180,35 @@ def test_closing_reward_in_a_game(make_scenario):
     np.testing.assert_allclose(r, [2.0, 2.0, 2.0], atol=1e-4)
 
 
+def test_potential_reward_is_exact_shaping_and_telescopes_to_the_start_distance(make_scenario):
+    """Φ = −d, Φ(terminal) = 0: the discounted return minus the task reward equals d₀ for any play."""
+    gamma = 0.95
+    game = GameParams(reward="potential", shaping_gamma=gamma, capture_bonus=1000.0, loss_penalty=300.0,
+                      max_steps=40)
+    task = dataclasses.replace(game, reward="closing")            # to read the terminal task reward alone
+    rng = np.random.default_rng(3)
+    for target, speed in [((300.0, 0.0), 0.0), ((60.0, 40.0), 5.0), ((900.0, -200.0), 7.0)]:
+        sc = make_scenario(game, pursuer_speed=2.0, target=target, target_speed=speed)
+        games = PursuitGames(sc, game)
+        d0 = float(games.d[0])
+        disc, k, last = 0.0, 0, None
+        while games.n_live:
+            r = games.step(np.array([[rng.uniform(-4, 4), rng.uniform(-0.5, 0.5)]]))[0]
+            disc += gamma**k * r
+            k += 1
+        t = games.k[0] * game.dt
+        last = dyn.reward(np.array([0.0]), games.d[:1], np.array([t]), games.outcome[:1], task)[0]
+        assert disc - gamma ** (k - 1) * last == pytest.approx(d0, rel=1e-9, abs=1e-6)
+
+
+def test_potential_reward_per_step_and_at_the_end():
+    game = GameParams(reward="potential", shaping_gamma=0.9)
+    d_prev, d = np.array([500.0, 60.0, 1150.0]), np.array([490.0, 40.0, 1210.0])
+    out = np.array([dyn.RUNNING, dyn.WIN, dyn.MAX_DIST_LOSS])
+    r = dyn.reward(d_prev, d, np.full(3, 7.0), out, game)
+    np.testing.assert_allclose(r, [500.0 - 0.9 * 490.0, 60.0 + 1500.0 - 7.0, 1150.0 - 1500.0])
+
+
 # -- conditions and the capture bound ---------------------------------------------------------
 def test_initial_angle_behind_is_zero_and_head_on_is_pi():
     p = np.array([[0.0, 0.0], [0.0, 0.0], [100.0, 100.0], [0.0, 0.0]])
@@ -227,6 +258,25 @@ def test_converted_measurement_is_the_polar_point_from_the_pursuer_estimate():
     np.testing.assert_allclose(z, est + r[:, None] * np.stack([np.cos(b), np.sin(b)], -1))
     np.testing.assert_allclose(R, R.transpose(0, 2, 1))
     assert np.all(np.linalg.eigvalsh(R) > 0)
-    # trace = σr² + (r σθ)² + 2 σ_pursuer²
-    expected = 50.0**2 + (r * np.deg2rad(3.0)) ** 2 + 2 * 10.0**2
+    # the earlier form: trace = σr² + (r σθ)² + 2 σ_pursuer²
+    z_m, R_m = dyn.convert_measurement(r, b, est, replace(game, measurement_covariance_at="measured"))
+    np.testing.assert_allclose(z_m, z)
+    np.testing.assert_allclose(np.trace(R_m, axis1=1, axis2=2), 50.0**2 + (r * np.deg2rad(3.0)) ** 2 + 2 * 10.0**2)
+    # the default adds the second-order cross-range terms σr²(σθ² + σ_pursuer²/ρ²), ρ = |r| unpredicted
+    s_t = np.deg2rad(3.0)
+    expected = 50.0**2 + (r * s_t) ** 2 + 50.0**2 * (s_t**2 + 10.0**2 / r**2) + 2 * 10.0**2
     np.testing.assert_allclose(np.trace(R, axis1=1, axis2=2), expected)
+
+
+def test_converted_measurement_keeps_a_negative_range_and_uses_the_predicted_geometry():
+    game = GameParams()
+    b = np.array([0.3])
+    z, R = dyn.convert_measurement(np.array([-20.0]), b, np.zeros((1, 2)), game,
+                                   predicted=np.array([[0.0, 400.0]]))
+    np.testing.assert_allclose(z[0], -20.0 * np.array([np.cos(0.3), np.sin(0.3)]))   # no clip at 0
+    # R is laid along the predicted line of sight (+y) at the predicted range 400 m, not the measured one
+    across = (400.0 * np.deg2rad(3.0)) ** 2 + 50.0**2 * (np.deg2rad(3.0) ** 2 + 10.0**2 / 400.0**2) + 10.0**2
+    np.testing.assert_allclose(R[0], np.diag([across, 50.0**2 + 10.0**2]), atol=1e-9)
+    z_m, _ = dyn.convert_measurement(np.array([-20.0]), b, np.zeros((1, 2)),
+                                     replace(game, measurement_covariance_at="measured"))
+    np.testing.assert_allclose(z_m[0], 0.0)                                             # the earlier clip

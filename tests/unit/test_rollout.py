@@ -173,3 +173,15 @@ def test_games_table_round_trips_through_its_artifact(rollouts, tmp_path):
                                  GAMES_SCHEMA, {"x": 1})
     back = artifacts.read_table(path, GAMES_SCHEMA).to_pandas()
     pd.testing.assert_frame_equal(back, g, check_dtype=False)
+
+
+def test_observations_rebuild_from_the_steps_table(rollout_scenarios, rollout_game):
+    """The steps table holds what each policy saw: its rows give back ``observe`` exactly (float32)."""
+    from stages.simulate.games import PursuitGames, observation_from_steps
+
+    games = PursuitGames({k: v[:5] for k, v in rollout_scenarios.items()}, rollout_game)
+    for _ in range(3):
+        games.step(np.tile([1.0, 0.1], (games.n_live, 1)))
+    snap = games.snapshot(games.live)
+    for kind in ("full", "no_covariance", "no_uncertainty"):
+        np.testing.assert_array_equal(observation_from_steps(snap, kind), games.observe(kind))

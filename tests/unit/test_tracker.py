@@ -1,11 +1,14 @@
 """Kalman tracking: the hand-vectorised BatchTracker against filterpy, and the shape of R and P."""
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from stages.params import GameParams
 from stages.simulate import dynamics as dyn
+from stages.simulate.consistency import coast, nees, track_consistency
 from stages.simulate.tracker import TRIL, BatchTracker, covariance_tril, initial_track, make_filter
 
 
@@ -113,9 +116,11 @@ def test_measurement_ellipse_follows_the_line_of_sight(bearing):
     for k, (r, major) in enumerate([(200.0, los), (5000.0, across)]):
         vals, vecs = np.linalg.eigh(R[k])
         assert abs(vecs[:, 1] @ major) == pytest.approx(1.0, abs=1e-9), f"r = {r}"
-        # and its variances are σr² along, (r σθ)² across, plus the pursuer's own σ² each way
+        # and its variances are σr² along, (r σθ)² across plus the second-order terms, plus the
+        # pursuer's own σ² each way
+        s_t = np.deg2rad(3.0)
         assert los @ R[k] @ los == pytest.approx(50.0**2 + 10.0**2)
-        assert across @ R[k] @ across == pytest.approx((r * np.deg2rad(3.0)) ** 2 + 10.0**2)
+        assert across @ R[k] @ across == pytest.approx((r * s_t) ** 2 + 50.0**2 * (s_t**2 + 10.0**2 / r**2) + 10.0**2)
 
 
 def test_repeated_updates_shrink_the_covariance_along_the_line_of_sight():
@@ -140,3 +145,44 @@ def test_repeated_updates_shrink_the_covariance_along_the_line_of_sight():
     assert np.all(np.diff(history[5:]) < 0)      # steadily shrinking once the velocity is learnt
     assert np.linalg.norm(tracker.x[0, :2] - target) < 60.0
     assert np.all(np.linalg.eigvalsh(tracker.P[0]) > 0)
+
+
+# -- consistency (NEES) ------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def nees_scenarios():
+    from stages.params import PursuitScenarioParams
+    from stages.simulate.scenarios import make_scenario_sets
+
+    game = _consistent_game()
+    return make_scenario_sets(PursuitScenarioParams(seed=11, n_train=2, n_test=1000, game=game))["test"]
+
+
+def _consistent_game() -> GameParams:
+    return GameParams(track_velocity_sigma=8.0 / np.sqrt(6))
+
+
+def test_nees_is_the_mahalanobis_norm():
+    P = np.array([[[4.0, 0, 0, 0], [0, 1.0, 0, 0], [0, 0, 9.0, 0], [0, 0, 0, 1.0]]])
+    assert nees(np.array([[2.0, 1.0, 3.0, 0.0]]), P)[0] == pytest.approx(3.0)
+
+
+def test_track_is_consistent_within_the_chi2_band(nees_scenarios):
+    """1,000 games played without looking at the estimate (no selection by its error): the mean NEES
+    at each checked step up to 50 s lies in the χ²(4M)/M 95 % band; later it stays within 6 % of 4
+    (a residual overconfidence of the converted measurement, ~4.1–4.2 at 100–300 s)."""
+    res = track_consistency(coast, nees_scenarios, _consistent_game(), steps=(5, 10, 20, 50, 100))
+    for k, row in res["steps"].items():
+        assert row["games"] > 800
+        if int(k) <= 50:
+            assert row["inside"], f"step {k}: mean NEES {row['mean_nees']:.3f} outside [{row['band_low']:.3f}, {row['band_high']:.3f}]"
+        else:
+            assert 3.8 < row["mean_nees"] < 4.25, f"step {k}: mean NEES {row['mean_nees']:.3f}"
+
+
+def test_measured_range_covariance_is_overconfident(nees_scenarios):
+    """The earlier form (R at the noisy measured range) drifts above the band: the fix is what passes."""
+    game = dataclasses.replace(_consistent_game(), measurement_covariance_at="measured")
+    res = track_consistency(coast, nees_scenarios, game, steps=(50, 100))
+    assert all(row["mean_nees"] > row["band_high"] for row in res["steps"].values())
+    fixed = track_consistency(coast, nees_scenarios, _consistent_game(), steps=(100,))
+    assert res["steps"]["100"]["mean_nees"] > fixed["steps"]["100"]["mean_nees"] + 0.3
