@@ -30,7 +30,7 @@ stages:
         - stages/train/pursuit.py
         - stages/train/ddpg.py
         - stages/train/pursuit_policy.py
-        - stages/record/rollout.py
+        - stages/simulate/play.py
         - stages/simulate/baselines.py
         - stages/simulate/render.py
         - stages/simulate/env.py
@@ -60,10 +60,10 @@ stages:
       - data/train/pursuit_no_uncertainty.zip
       - stages/record/pursuit.py
       - stages/record/activations.py
-      - stages/record/hooks.py
+      - stages/hooks.py
       - stages/train/ddpg.py
       - stages/train/pursuit_policy.py
-      - stages/record/rollout.py
+      - stages/simulate/play.py
       - stages/record/results.py
       - stages/simulate/baselines.py
       - stages/simulate/consistency.py
@@ -73,6 +73,7 @@ stages:
       - stages/simulate/tracker.py
       - stages/simulate/dynamics.py
       - stages/simulate/scenarios.py
+      - stages/schemas.py
       - stages/artifacts.py
     params:
       - simulate.pursuit.game
@@ -115,7 +116,7 @@ stages:
       - data/simulate/obstacle_frames.parquet
       - stages/train/obstacles.py
       - stages/train/classifier.py
-      - stages/record/hooks.py
+      - stages/hooks.py
       - stages/simulate/frames.py
       - stages/simulate/world.py
       - stages/simulate/camera.py
@@ -141,7 +142,7 @@ stages:
       - data/simulate/obstacle_frames.parquet
       - data/train/obstacle_classifier.pt
       - stages/record/obstacles.py
-      - stages/record/hooks.py
+      - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/frames.py
       - stages/simulate/world.py
@@ -180,7 +181,7 @@ stages:
       - stages/encode/npz.py
       - stages/record/recording.py
       - stages/record/obstacles.py
-      - stages/record/hooks.py
+      - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/frames.py
       - stages/simulate/world.py
@@ -217,7 +218,7 @@ stages:
       - stages/encode/bank.py
       - stages/record/recording.py
       - stages/record/obstacles.py
-      - stages/record/hooks.py
+      - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/camera.py
       - stages/simulate/frames.py
@@ -268,7 +269,7 @@ stages:
       - stages/encode/interpreter.py
       - stages/record/recording.py
       - stages/record/obstacles.py
-      - stages/record/hooks.py
+      - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/camera.py
       - stages/simulate/frames.py
@@ -307,14 +308,11 @@ stages:
       - stages/cluster/inputs_vs_behaviours.py
       - stages/cluster/figures.py
       - stages/train/pursuit_policy.py
-      - stages/record/activations.py
-      - stages/record/hooks.py
-      - stages/record/rollout.py
       - stages/simulate/render.py
-      - stages/simulate/baselines.py
       - stages/simulate/games.py
       - stages/simulate/tracker.py
       - stages/simulate/dynamics.py
+      - stages/schemas.py
       - stages/artifacts.py
     params:
       - cluster.pursuit

@@ -25,7 +25,7 @@ import torch as th
 from stages import artifacts
 from stages.params import GameParams, TrainPursuitParams, load_params
 from stages.record.activations import activation_schema, recording
-from stages.record.rollout import play_games
+from stages.simulate.play import play_games
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 from stages.train.ddpg import DDPGPolicy, make_model, split_validation
 from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS

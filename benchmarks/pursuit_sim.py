@@ -11,7 +11,7 @@ import time
 import numpy as np
 
 from stages.params import BaselineParams, PursuitScenarioParams
-from stages.record.rollout import play_games
+from stages.simulate.play import play_games
 from stages.simulate.baselines import make_baselines
 from stages.simulate.env import PursuitEnv
 from stages.simulate.games import PursuitGames

@@ -30,8 +30,7 @@ from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
 from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
 from stages.params import ClusterPursuitParams, GameParams, TrainPursuitParams, load_params, to_dict
-from stages.record.activations import activation_schema
-from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
+from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA, activation_schema
 from stages.simulate.games import OBSERVATION_COLUMNS, observation_from_steps
 from stages.train.pursuit_policy import actor_inputs
 

@@ -1,7 +1,7 @@
 """Record a policy network's activations at every decision of a rollout.
 
 The DDPG actor's 702 activations (400 + 300 post-ReLU, 2 post-tanh; Figure 15) are captured with
-forward hooks (:mod:`stages.record.hooks`) only while the evaluation rollouts play. The table
+forward hooks (:mod:`stages.hooks`) only while the evaluation rollouts play. The table
 is tidy: ``game_id``, ``step`` and the activations as one fixed-size float16 list, one Parquet row
 group per game so a game reads alone. float16 keeps 3 significant digits, plenty for UMAP and
 entropies, at half float32's size.
@@ -17,16 +17,7 @@ import pyarrow.parquet as pq
 from torch import nn
 
 from stages.artifacts import Schema
-from stages.record.hooks import capture_activations
-
-
-def activation_schema(name: str, dim: int) -> Schema:
-    """Schema of an activations table with ``dim`` activations per row."""
-    return Schema(name, 1, pa.schema([
-        ("game_id", pa.int64()),
-        ("step", pa.int32()),
-        ("activations", pa.list_(pa.float16(), dim)),
-    ]))
+from stages.hooks import capture_activations
 
 
 class ActivationRecorder:

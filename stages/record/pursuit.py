@@ -21,14 +21,15 @@ from tqdm import tqdm
 
 from stages import artifacts
 from stages.params import GameParams, RecordPursuitParams, load_params, to_dict
-from stages.record.activations import activation_schema, recording, write_by_game
+from stages.record.activations import recording, write_by_game
 from stages.record.results import (bin_edges, binned_captures, capture_metrics, cumulative, ddpg_comparisons,
                                    plot_binned, plot_heatmap, plot_trajectories, plot_variants_by_distance)
-from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA, play_games
+from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA, activation_schema, steps_table
 from stages.train.ddpg import VARIANT_OBS, load_policy
 from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
 from stages.simulate.baselines import make_baselines
 from stages.simulate.consistency import coast, track_consistency
+from stages.simulate.play import play_games
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 
 log = logging.getLogger(__name__)
@@ -90,10 +91,11 @@ def _play(policy, scenarios: dict, game: GameParams, params: RecordPursuitParams
 
         result = play_games(policy, scenarios, game, record_steps=params.save_steps, batch_size=batch_size,
                             observer=recorder, progress=batch_done)
-    for table in result.steps:
+    tables = [steps_table(cols) for cols in result.steps]
+    for table in tables:
         steps_writer.write_table(table, row_group_size=200_000)
-    if policy.name == DDPG_FULL and result.steps and params.gallery_wins:
-        steps = pa.concat_tables(result.steps).to_pandas()
+    if policy.name == DDPG_FULL and tables and params.gallery_wins:
+        steps = pa.concat_tables(tables).to_pandas()
         wins = result.games.loc[result.games["outcome"] == "win", "game_id"].head(params.gallery_wins).tolist()
         artifacts.save_figure(plot_trajectories(steps, wins, game, f"First {len(wins)} {DDPG_FULL} wins (Figure 13)"),
                               plots / "ddpg_wins_trajectories.png")

@@ -8,26 +8,15 @@ of its estimated velocity.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Protocol
 
 import numpy as np
 
 from stages.params import BaselineParams, GameParams
 from stages.simulate.dynamics import wrap_angle
 from stages.simulate.games import OBS_LAYOUT, ObsKind
+from stages.simulate.play import Policy
 
 _FULL = OBS_LAYOUT["full"]
-
-
-class Policy(Protocol):
-    """Anything that plays the pursuit game from a batch of observations."""
-
-    name: str
-    obs_kind: ObsKind
-
-    def act(self, obs: np.ndarray) -> np.ndarray:
-        """Actions (N, 2) for observations (N, obs_dim)."""
-        ...
 
 
 def _geometry(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

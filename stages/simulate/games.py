@@ -52,7 +52,7 @@ SCENARIO_STATE = ("seed", "pursuer_x", "pursuer_y", "pursuer_heading", "pursuer_
                   "target_x", "target_y", "target_heading", "target_speed")
 
 
-# The steps table's columns that hold an observation (stages.record.rollout.STEPS_SCHEMA).
+# The steps table's columns that hold an observation (stages.schemas.STEPS_SCHEMA).
 OBSERVATION_COLUMNS = ("est_x", "est_y", "est_vx", "est_vy", "cov",
                        "pursuer_est_x", "pursuer_est_y", "pursuer_est_vx", "pursuer_est_vy")
 

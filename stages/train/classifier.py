@@ -178,7 +178,7 @@ def train_classifier(images: torch.Tensor, blocked: np.ndarray, params: Obstacle
 def infer_with_activations(model: nn.Module, images: torch.Tensor, batch_size: int = 256,
                            layer: str = PENULTIMATE) -> tuple[np.ndarray, np.ndarray]:
     """p(blocked) (N,) and the post-ReLU activations of ``layer`` (N, hidden) float32, eval mode."""
-    from stages.record.hooks import capture_activations
+    from stages.hooks import capture_activations
 
     probs, acts_out = [], []
     with capture_activations(model, [layer]) as acts:

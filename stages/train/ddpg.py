@@ -22,7 +22,7 @@ from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckA
 from stable_baselines3.common.vec_env import DummyVecEnv
 
 from stages.params import BaselineParams, GameParams, TrainPursuitParams
-from stages.record.rollout import play_games
+from stages.simulate.play import play_games
 from stages.simulate.baselines import make_baselines
 from stages.simulate.env import PursuitEnv
 from stages.simulate.games import OBS_DIM, OBS_LAYOUT, ObsKind

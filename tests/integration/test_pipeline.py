@@ -24,7 +24,7 @@ from stages.artifacts import read_table
 from stages.encode.bank import FAMILIARITY_SCHEMA, bank_schema, topic_matrix, topics_schema
 from stages.encode.encoder import ExperienceEncoder
 from stages.predict.assess import CONTINUE, OVERRIDE, CompetencyModel, FrameEvidence, assess
-from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA
+from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 
 pytestmark = pytest.mark.slow

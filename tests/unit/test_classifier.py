@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from stages.params import ObstacleTrainParams, ParamsError, build
-from stages.record.hooks import capture_activations
+from stages.hooks import capture_activations
 from stages.train.classifier import (PENULTIMATE, FrameSet, ObstacleNet, build_model, infer_with_activations,
                                      load_model, save_model, split_train_world, train_classifier)
 

@@ -22,13 +22,13 @@ def test_core_imports_no_domain_module():
     # a fresh interpreter: this test process has long since imported the pursuit modules
     code = ("import stages.cluster.core, stages.cluster.strategies, stages.cluster.embedding, "
             "stages.cluster.figures, sys; bad=[m for m in sys.modules if m.startswith(('stages.cluster.pursuit',"
-            "'stages.simulate','stages.record.rollout','stages.train'))]; assert not bad, bad")
+            "'stages.simulate','stages.record','stages.train'))]; assert not bad, bad")
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)
     assert run.returncode == 0, run.stderr
 
 
 PURSUIT_MODULES = ("stages.cluster.pursuit", "stages.simulate.pursuit", "stages.simulate.games",
-                   "stages.simulate.tracker", "stages.simulate.env", "stages.record.rollout", "stages.record.pursuit",
+                   "stages.simulate.tracker", "stages.simulate.env", "stages.simulate.play", "stages.record.pursuit",
                    "stages.train.pursuit", "stages.train.ddpg")
 
 

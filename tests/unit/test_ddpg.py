@@ -11,9 +11,10 @@ import torch as th
 
 from stages import artifacts
 from stages.params import GameParams, PursuitScenarioParams, TrainPursuitParams
-from stages.record.activations import activation_schema, recording, write_by_game
-from stages.record.hooks import named_module
-from stages.record.rollout import play_games
+from stages.record.activations import recording, write_by_game
+from stages.schemas import activation_schema, steps_table
+from stages.hooks import named_module
+from stages.simulate.play import play_games
 from stages.simulate.scenarios import make_scenario_sets
 from stages.train.ddpg import DDPGPolicy, ModelFileError, load_policy, make_model, split_validation, train_ddpg
 from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
@@ -165,7 +166,7 @@ def test_batched_recording_equals_single_game_replay(model, scenarios, tmp_path)
         write_by_game(w, table)
     pf = pq.ParquetFile(path)
     assert pf.num_row_groups == len(test["seed"]), "one row group per game"
-    steps = pa_steps = batch.steps[0].to_pandas()
+    steps = pa_steps = steps_table(batch.steps[0]).to_pandas()
     for i in (0, 3):
         one = {k: v[i:i + 1] for k, v in test.items()}
         with recording(policy.actor, ACTIVATION_LAYERS, ACTIVATION_DIM) as rec:
@@ -173,7 +174,7 @@ def test_batched_recording_equals_single_game_replay(model, scenarios, tmp_path)
             alone_acts = rec.table(schema)
         gid = int(test["game_id"][i])
         a = steps[steps["game_id"] == gid].reset_index(drop=True)
-        b = alone.steps[0].to_pandas().reset_index(drop=True)
+        b = steps_table(alone.steps[0]).to_pandas().reset_index(drop=True)
         np.testing.assert_allclose(a[["pursuer_x", "pursuer_y", "accel", "dphi"]].to_numpy(dtype=float),
                                    b[["pursuer_x", "pursuer_y", "accel", "dphi"]].to_numpy(dtype=float),
                                    atol=1e-4, equal_nan=True)

@@ -3,7 +3,7 @@ import pytest
 import torch
 from torch import nn
 
-from stages.record.hooks import capture_activations
+from stages.hooks import capture_activations
 
 
 def actor() -> nn.Module:

@@ -9,7 +9,8 @@ import pytest
 from stages import artifacts
 from stages.params import BaselineParams, RecordPursuitParams
 from stages.record.results import capture_metrics
-from stages.record.rollout import GAMES_SCHEMA, STEPS_SCHEMA, play_games
+from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA, steps_table
+from stages.simulate.play import play_games
 from stages.simulate.baselines import make_baselines
 
 OUTCOMES = {"win", "max_dist_loss", "timeout_loss"}
@@ -22,7 +23,7 @@ def rollouts(rollout_scenarios, rollout_game):
 
 
 def _steps(rollout) -> pd.DataFrame:
-    return pa.concat_tables(rollout.steps).to_pandas()
+    return pa.concat_tables([steps_table(c) for c in rollout.steps]).to_pandas()
 
 
 def test_one_games_row_per_scenario(rollouts, rollout_scenarios, rollout_game):
@@ -44,8 +45,8 @@ def test_one_games_row_per_scenario(rollouts, rollout_scenarios, rollout_game):
 def test_steps_table_sorted_with_one_terminal_row_per_game(rollouts, rollout_game):
     for name, r in rollouts.items():
         assert len(r.steps) == 3                                # 60 games in batches of 25
-        for t in r.steps:
-            assert t.schema.equals(STEPS_SCHEMA.arrow)
+        for cols in r.steps:
+            assert steps_table(cols).schema.equals(STEPS_SCHEMA.arrow)
         s = _steps(r)
         key = list(zip(s["game_id"], s["step"]))
         assert key == sorted(key) and len(set(key)) == len(key)
@@ -128,7 +129,7 @@ def test_batch_size_does_not_change_results(rollout_scenarios, rollout_game, rol
     pol = make_baselines(BaselineParams(policies=("pn",)), rollout_game)[0]
     whole = play_games(pol, rollout_scenarios, rollout_game, batch_size=1000)
     pd.testing.assert_frame_equal(whole.games, rollouts["pn"].games)
-    pd.testing.assert_frame_equal(pa.concat_tables(whole.steps).to_pandas(), _steps(rollouts["pn"]))
+    pd.testing.assert_frame_equal(_steps(whole), _steps(rollouts["pn"]))
 
 
 def test_observer_and_no_steps(rollout_scenarios, rollout_game):
@@ -163,7 +164,7 @@ def test_steps_rows_match_the_game_played_alone(rollout_scenarios, rollout_game,
     for i in g.sort_values("steps")["game_id"].head(3).tolist() + [0]:
         alone = play_games(pol, {k: v[i:i + 1] for k, v in rollout_scenarios.items()}, rollout_game)
         mine = s[s["game_id"] == i].reset_index(drop=True)
-        pd.testing.assert_frame_equal(mine, pa.concat_tables(alone.steps).to_pandas(), check_exact=False,
+        pd.testing.assert_frame_equal(mine, _steps(alone), check_exact=False,
                                       rtol=1e-4, atol=1e-3)
 
 

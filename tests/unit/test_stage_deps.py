@@ -90,3 +90,17 @@ def test_closure_follows_lazy_and_from_imports(tmp_path):
     assert {"stages/predict/obstacles.py", "stages/predict/explain.py", "stages/predict/confidnet.py",
             "stages/encode/interpreter.py", "stages/artifacts.py"} <= files
     assert "stages/params.py" not in files
+
+
+def test_nothing_upstream_imports_from_downstream():
+    """Code in stage order: simulate imports no train/record/cluster/encode/predict module, train
+    none of record onwards, and so on (the shared light modules stages.params, stages.artifacts and
+    stages.schemas sit outside the order)."""
+    order = ["simulate", "train", "record", "encode", "cluster", "predict", "online"]
+    for path in sorted((ROOT / "stages").rglob("*.py")):
+        rel = path.relative_to(ROOT / "stages").parts
+        if len(rel) < 2 or rel[0] not in order:
+            continue
+        later = tuple(f"stages.{s}" for s in order[order.index(rel[0]) + 1:])
+        bad = sorted(m for m in imported_modules(path) if later and m.startswith(later))
+        assert not bad, f"{path.relative_to(ROOT)} (stage {rel[0]}) imports downstream {bad}"

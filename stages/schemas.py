@@ -1,0 +1,65 @@
+"""Artifact schemas shared by several stages, in a light module: pyarrow and the Schema record only,
+no simulator, policy or domain code, so a stage that reads an artifact depends on its schema and not
+on the code that wrote it.
+
+Legend: the pursuit games table (one row per policy × game), the steps table (one row per decision
+plus one terminal row per game, DESIGN.md §2) and the activations tables (one fixed-size float16
+list per row).
+"""
+from __future__ import annotations
+
+import numpy as np
+import pyarrow as pa
+
+from stages.artifacts import Schema
+
+GAMES_SCHEMA = Schema("pursuit_games", 1, pa.schema([
+    ("policy", pa.string()),
+    ("game_id", pa.int64()),
+    ("seed", pa.int64()),
+    ("outcome", pa.string()),
+    ("steps", pa.int32()),
+    ("return", pa.float64()),
+    ("initial_distance", pa.float64()),
+    ("initial_angle", pa.float64()),
+    ("target_speed", pa.float64()),
+    ("capturable", pa.bool_()),
+]))
+
+_F32_STEP_COLUMNS = (
+    "pursuer_x", "pursuer_y", "pursuer_vx", "pursuer_vy",
+    "target_x", "target_y", "target_vx", "target_vy",
+    "range_meas", "bearing_meas",
+    "est_x", "est_y", "est_vx", "est_vy",
+    "pursuer_est_x", "pursuer_est_y", "pursuer_est_vx", "pursuer_est_vy",
+    "accel", "dphi", "reward", "distance",
+)
+STEPS_SCHEMA = Schema("pursuit_steps", 1, pa.schema(
+    [("policy", pa.string()), ("game_id", pa.int64()), ("step", pa.int32())]
+    + [(c, pa.float32()) for c in _F32_STEP_COLUMNS[:14]]
+    + [("cov", pa.list_(pa.float32(), 10))]
+    + [(c, pa.float32()) for c in _F32_STEP_COLUMNS[14:]]
+))
+
+
+def steps_table(columns: dict[str, np.ndarray]) -> pa.Table:
+    """A steps table from per-row column arrays (``cov`` as an (n, 10) array)."""
+    cols = {}
+    for c in STEPS_SCHEMA.arrow.names:
+        v = columns[c]
+        if c == "cov":
+            cols[c] = pa.FixedSizeListArray.from_arrays(pa.array(np.asarray(v, np.float32).ravel()), 10)
+        elif c == "policy":
+            cols[c] = pa.array(np.asarray(v, dtype=object), pa.string())
+        else:
+            cols[c] = np.asarray(v).astype(STEPS_SCHEMA.arrow.field(c).type.to_pandas_dtype())
+    return pa.table(cols, schema=STEPS_SCHEMA.arrow)
+
+
+def activation_schema(name: str, dim: int) -> Schema:
+    """Schema of an activations table with ``dim`` activations per row."""
+    return Schema(name, 1, pa.schema([
+        ("game_id", pa.int64()),
+        ("step", pa.int32()),
+        ("activations", pa.list_(pa.float16(), dim)),
+    ]))
