@@ -11,6 +11,7 @@ stages:
       - stages/simulate/pursuit.py
       - stages/simulate/scenarios.py
       - stages/simulate/dynamics.py
+      - stages/schemas.py
       - stages/artifacts.py
     params:
       - simulate.pursuit
@@ -38,6 +39,7 @@ stages:
         - stages/simulate/tracker.py
         - stages/simulate/dynamics.py
         - stages/simulate/scenarios.py
+        - stages/schemas.py
         - stages/artifacts.py
       params:
         - simulate.pursuit.game

@@ -292,8 +292,6 @@ cluster:
     knn_neighbors: 15
     cv_folds: 5
     gallery_per_strategy: 9
-    behind_angle: 1.0
-    favourable_angle: 2.0
     max_volatility_curves: 1000
 
 predict:

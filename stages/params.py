@@ -641,8 +641,6 @@ class ClusterPursuitParams:
     knn_neighbors: int = spec(15, ge=1, doc="k of the k-NN outcome classifier that measures separability")
     cv_folds: int = spec(5, ge=2, doc="stratified folds of the k-NN separability score")
     gallery_per_strategy: int = spec(9, ge=0, doc="trajectory images per strategy folder (Appendix)")
-    behind_angle: float = spec(1.0, gt=0, doc="'behind' start: |initial angle| ≤ this (rad)")
-    favourable_angle: float = spec(2.0, gt=0, doc="'favourable' start: |initial angle| ≥ this (rad)")
     max_volatility_curves: int = spec(1000, ge=1, doc="games drawn in the volatility-curve figure (Figure 23)")
 
 

@@ -13,6 +13,31 @@ import pyarrow as pa
 
 from stages.artifacts import Schema
 
+# -- the pursuit games' vocabulary, defined once -------------------------------------------------
+# Game outcomes (the games table's ``outcome``; dynamics codes them 1, 2, 3 after 0 = running).
+OUTCOME_NAMES = ("win", "max_dist_loss", "timeout_loss")
+# Initial-angle classes (Figures 9–10): |angle| ≤ BEHIND_ANGLE rad chases from behind, ≥ FAVOURABLE_ANGLE
+# meets the target head-on side; between them, from the side.
+BEHIND_ANGLE, FAVOURABLE_ANGLE = 1.0, 2.0
+ANGLE_CLASSES = ("behind", "side", "favourable")
+
+
+def angle_class(angle: np.ndarray) -> np.ndarray:
+    """'behind', 'side' or 'favourable' for each initial angle (rad)."""
+    a = np.abs(np.asarray(angle))
+    return np.where(a <= BEHIND_ANGLE, "behind", np.where(a >= FAVOURABLE_ANGLE, "favourable", "side"))
+
+
+def run_bounds(ids: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Start and end (exclusive) rows of each run of equal ids in a sorted id column (one run per
+    game in a table sorted by game)."""
+    ids = np.asarray(ids)
+    if ids.size == 0:
+        return np.zeros(0, int), np.zeros(0, int)
+    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
+    return starts, np.r_[starts[1:], len(ids)]
+
+
 GAMES_SCHEMA = Schema("pursuit_games", 1, pa.schema([
     ("policy", pa.string()),
     ("game_id", pa.int64()),

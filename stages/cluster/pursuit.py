@@ -30,7 +30,8 @@ from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
 from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
 from stages.params import ClusterPursuitParams, GameParams, TrainPursuitParams, load_params, to_dict
-from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA, activation_schema
+from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA, activation_schema, run_bounds
+from stages.simulate.dynamics import max_turn
 from stages.simulate.games import OBSERVATION_COLUMNS, observation_from_steps
 from stages.train.pursuit_policy import actor_inputs
 
@@ -69,8 +70,7 @@ def iter_activations(path: Path, batch_games: int = 64) -> Iterator[tuple[int, n
         ids = t["game_id"].to_numpy()
         col = t["activations"].combine_chunks()
         values = col.values.to_numpy(zero_copy_only=False).reshape(len(ids), col.type.list_size)
-        starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-        for a, b in zip(starts, np.r_[starts[1:], len(ids)]):
+        for a, b in zip(*run_bounds(ids)):
             yield int(ids[a]), values[a:b]
 
 
@@ -88,13 +88,12 @@ def split_tracks(steps: pd.DataFrame) -> dict[int, dict[str, np.ndarray]]:
     steps = steps.sort_values(["game_id", "step"], kind="stable")
     ids = steps["game_id"].to_numpy()
     cols = {c: steps[c].to_numpy() for c in steps.columns if c != "game_id"}
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-    return {int(ids[a]): {c: v[a:b] for c, v in cols.items()} for a, b in zip(starts, np.r_[starts[1:], len(ids)])}
+    return {int(ids[a]): {c: v[a:b] for c, v in cols.items()} for a, b in zip(*run_bounds(ids))}
 
 
 def action_items(tracks: dict[int, dict[str, np.ndarray]], game: GameParams) -> Iterator[tuple[int, np.ndarray]]:
     """(game_id, steps × 2) actions per decision, scaled by their bounds to [−1, 1] like the tanh outputs."""
-    max_dphi = np.radians(game.turn_rate_deg) * game.dt
+    max_dphi = max_turn(game)
     for gid, tr in tracks.items():
         ok = ~np.isnan(tr["accel"])                                # drop the terminal row
         yield gid, np.c_[tr["accel"][ok] / game.max_accel, tr["dphi"][ok] / max_dphi]
@@ -106,8 +105,7 @@ def input_items(steps: pd.DataFrame, transform: str) -> dict[int, np.ndarray]:
     decisions = steps[~steps["accel"].isna()].sort_values(["game_id", "step"], kind="stable")
     feats = actor_inputs(observation_from_steps({c: decisions[c].to_numpy() for c in OBSERVATION_COLUMNS}), transform)
     ids = decisions["game_id"].to_numpy()
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-    return {int(ids[a]): feats[a:b] for a, b in zip(starts, np.r_[starts[1:], len(ids)])}
+    return {int(ids[a]): feats[a:b] for a, b in zip(*run_bounds(ids))}
 
 
 def probe_rows(items: Iterator[tuple[int, np.ndarray]], inputs: dict[int, np.ndarray], games: list[int],

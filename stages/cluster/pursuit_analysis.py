@@ -22,9 +22,10 @@ from stages.cluster.inputs_vs_behaviours import linear_probe, outcome_gain, stra
 from stages.cluster.pursuit_descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
 from stages.cluster.strategies import StrategyClusterer, weighted_outcome_entropy
 from stages.params import ClusterPursuitParams
+from stages.schemas import OUTCOME_NAMES, angle_class
 
 log = logging.getLogger(__name__)
-OUTCOMES = ("win", "timeout_loss", "max_dist_loss")
+OUTCOMES = OUTCOME_NAMES
 MW_PAIRS = (("win", "timeout_loss"), ("win", "max_dist_loss"))
 # The actor's hooked layers as column slices of its 702 activations (stages.train.pursuit_policy).
 ACTOR_LAYERS = {"hidden1": slice(0, 400), "hidden2": slice(400, 700), "output": slice(700, 702)}
@@ -74,14 +75,14 @@ def summarise_strategies(frame: pd.DataFrame, params: ClusterPursuitParams) -> p
     for s, g in frame.groupby("strategy", sort=True):
         share = {o: float(shares.at[s, f"share_{o}"]) for o in OUTCOMES}
         med = {c: float(g[c].median()) for c in DESCRIPTORS}
-        angle = g["initial_angle"].abs()
+        classes = angle_class(g["initial_angle"].to_numpy())
         rows.append({
             "strategy": int(s), "games": int(len(g)), **{f"share_{o}": v for o, v in share.items()},
             "label": suggest_label(med, share["win"], params.descriptors),
             "top_game_label": g["game_label"].value_counts().idxmax(),
             **med,
-            "behind_share": float((angle <= params.behind_angle).mean()),
-            "favourable_share": float((angle >= params.favourable_angle).mean()),
+            "behind_share": float((classes == "behind").mean()),
+            "favourable_share": float((classes == "favourable").mean()),
             "mean_initial_distance": float(g["initial_distance"].mean()),
             "mean_target_speed": float(g["target_speed"].mean()),
             "median_commitment": float(g["commitment"].median()),

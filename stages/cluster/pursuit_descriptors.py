@@ -37,15 +37,12 @@ from typing import Mapping
 import numpy as np
 
 from stages.params import DescriptorParams
+from stages.simulate.dynamics import wrap_angle as _wrap
 
 LABELS = ("no capture", "L-shaped", "direct", "race", "sweep", "unsure")
 DESCRIPTORS = ("straightness", "total_turn_deg", "max_turn_deg", "max_turn_time", "approach_angle_deg",
                "mean_speed", "parallel_share", "distance_travelled")
 _MIN_MOVE = 1e-6
-
-
-def _wrap(a: np.ndarray) -> np.ndarray:
-    return (a + np.pi) % (2 * np.pi) - np.pi
 
 
 def _angle_between(h1: np.ndarray, h2: np.ndarray) -> np.ndarray:

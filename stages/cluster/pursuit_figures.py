@@ -19,9 +19,10 @@ import pandas as pd  # noqa: E402
 from stages.cluster.figures import (POINT_STYLE, embedding_by_strategy, marker_size,  # noqa: E402
                                     scatter_by_outcome, separability_text)
 from stages.params import GameParams  # noqa: E402
+from stages.schemas import OUTCOME_NAMES  # noqa: E402
 from stages.simulate.render import draw_game  # noqa: E402
 
-OUTCOME_COLOURS = {"win": "tab:green", "timeout_loss": "tab:orange", "max_dist_loss": "tab:blue"}
+OUTCOME_COLOURS = dict(zip(OUTCOME_NAMES, ("tab:green", "tab:blue", "tab:orange")))
 
 
 def umap_by_outcome(strategies: pd.DataFrame, sep_b: Mapping, sep_a: Mapping,

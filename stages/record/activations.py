@@ -17,6 +17,7 @@ import pyarrow.parquet as pq
 from torch import nn
 
 from stages.artifacts import Schema
+from stages.schemas import run_bounds
 from stages.hooks import capture_activations
 
 
@@ -59,8 +60,5 @@ def recording(model: nn.Module, layers: Sequence[str], dim: int) -> Iterator[Act
 
 def write_by_game(writer: pq.ParquetWriter, table: pa.Table) -> None:
     """Write a (game_id, step)-sorted table with one row group per game."""
-    ids = table["game_id"].to_numpy()
-    starts = np.flatnonzero(np.r_[True, ids[1:] != ids[:-1]])
-    ends = np.r_[starts[1:], len(ids)]
-    for lo, hi in zip(starts, ends):
+    for lo, hi in zip(*run_bounds(table["game_id"].to_numpy())):
         writer.write_table(table.slice(lo, hi - lo))

@@ -19,7 +19,7 @@ import torch
 from stages import artifacts
 from types import SimpleNamespace
 
-from stages.params import ObstacleTrainParams, RecordObstacleParams, load_params, to_dict
+from stages.params import FAULT_MODES, ObstacleTrainParams, RecordObstacleParams, load_params, to_dict
 from stages.simulate.camera import decode_png
 from stages.simulate.frames import FRAMES_SCHEMA
 from stages.train.classifier import (PENULTIMATE, infer_with_activations, load_model, split_names,
@@ -60,7 +60,7 @@ def accuracy_table(meta: pd.DataFrame) -> pd.DataFrame:
     healthy = meta[~meta["fault"]].groupby(["world", "property"])["correct"].agg(["mean", "size"])
     faults = meta[meta["fault"]].groupby(["world", "fault_mode"])["correct"].agg(["mean", "size"])
     faults.index = faults.index.set_names(["world", "property"])
-    faults = faults.rename(index=lambda v: f"fault_{v}" if v in ("ground", "sky", "tilted", "black") else v)
+    faults = faults.rename(index=lambda v: f"fault_{v}" if v in FAULT_MODES else v)
     out = pd.concat([healthy, faults]).reset_index().rename(columns={"mean": "accuracy", "size": "frames"})
     out["accuracy"] = out["accuracy"].round(4)
     out.insert(0, "group", out["world"] + " " + out["property"])

@@ -10,20 +10,14 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
 from stages.params import RecordPursuitParams  # noqa: E402
+from stages.schemas import ANGLE_CLASSES, OUTCOME_NAMES, angle_class  # noqa: E402
 
-BEHIND, FAVOURABLE = 1.0, 2.0  # |initial angle| ≤ 1 rad: from behind; ≥ 2 rad: favourable (head-on side)
 
 CONDITION_LABELS = {
     "target_speed": "target max speed (m/s)",
     "initial_distance": "initial distance (m)",
     "initial_angle": "initial angle to target (rad)",
 }
-
-
-def angle_class(angle: np.ndarray) -> np.ndarray:
-    """'behind' (|a| ≤ 1), 'favourable' (|a| ≥ 2) or 'side'."""
-    a = np.abs(np.asarray(angle))
-    return np.where(a <= BEHIND, "behind", np.where(a >= FAVOURABLE, "favourable", "side"))
 
 
 def bin_edges(column: str, params: RecordPursuitParams) -> np.ndarray:
@@ -77,13 +71,13 @@ def capture_metrics(games: pd.DataFrame, params: RecordPursuitParams) -> dict:
         m["capture_rate"][policy] = float(win.mean())
         m["share_of_bound"][policy] = float(win.sum() / bound) if bound else 0.0
         m["wins_outside_bound"][policy] = int((win & ~g["capturable"]).sum())
-        m["outcomes"][policy] = {o: int((g["outcome"] == o).sum()) for o in ("win", "max_dist_loss", "timeout_loss")}
+        m["outcomes"][policy] = {o: int((g["outcome"] == o).sum()) for o in OUTCOME_NAMES}
         for column in ("target_speed", "initial_distance"):
             binned = binned_captures(g, column, bin_edges(column, params))
             by[column][policy] = dict(zip(map(_bin_key, binned["bin_low"], binned["bin_high"]),
                                           binned[policy].astype(int).tolist()))
         cls = angle_class(g["initial_angle"].to_numpy())
-        by["angle_class"][policy] = {c: int(win[cls == c].sum()) for c in ("behind", "side", "favourable")}
+        by["angle_class"][policy] = {c: int(win[cls == c].sum()) for c in ANGLE_CLASSES}
     m["captures_by_speed"] = by["target_speed"]
     m["captures_by_distance"] = by["initial_distance"]
     m["captures_by_angle_class"] = by["angle_class"]
@@ -119,8 +113,7 @@ def paired_test(a: np.ndarray, b: np.ndarray) -> dict:
 
 
 def _label_order(label: str) -> tuple:
-    classes = ("behind", "side", "favourable")
-    return (classes.index(label), 0.0) if label in classes else (0, float(label.split("-")[0]))
+    return (ANGLE_CLASSES.index(label), 0.0) if label in ANGLE_CLASSES else (0, float(label.split("-")[0]))
 
 
 def condition_bins(games: pd.DataFrame, params: RecordPursuitParams) -> dict[str, np.ndarray]:

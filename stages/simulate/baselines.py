@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages.params import BaselineParams, GameParams
-from stages.simulate.dynamics import wrap_angle
+from stages.simulate.dynamics import max_turn, wrap_angle
 from stages.simulate.games import OBS_LAYOUT, ObsKind
 from stages.simulate.play import Policy
 
@@ -46,7 +46,7 @@ class _HeadingLaw:
         return wrap_angle(self.aim(obs) - _geometry(obs)[3])
 
     def act(self, obs: np.ndarray) -> np.ndarray:
-        dphi_max = np.deg2rad(self.game.turn_rate_deg) * self.game.dt
+        dphi_max = max_turn(self.game)
         phi = np.clip(self.turn(obs), -dphi_max, dphi_max)
         accel = np.full(len(obs), self.game.max_accel if self.full_speed else 0.0)
         return np.stack([accel, phi], axis=-1)

@@ -14,8 +14,9 @@ import functools
 import numpy as np
 
 from stages.params import GameParams
+from stages.schemas import OUTCOME_NAMES
 
-OUTCOMES = ("running", "win", "max_dist_loss", "timeout_loss")
+OUTCOMES = ("running", *OUTCOME_NAMES)
 RUNNING, WIN, MAX_DIST_LOSS, TIMEOUT_LOSS = range(4)
 
 # Columns of the per-game noise block: one row per step (row 0 feeds the first measurement).
@@ -25,9 +26,14 @@ NOISE_TARGET = slice(6, 10)        # target process noise (standard normals, col
 NOISE_COLUMNS = 10
 
 
+def max_turn(game: GameParams) -> float:
+    """The largest heading change in one step, ω·dt (rad)."""
+    return float(np.deg2rad(game.turn_rate_deg) * game.dt)
+
+
 def action_bounds(game: GameParams) -> tuple[np.ndarray, np.ndarray]:
     """Low and high of the 2-d action: acceleration (m/s²), heading change (rad)."""
-    dphi = np.deg2rad(game.turn_rate_deg) * game.dt
+    dphi = max_turn(game)
     return np.array([-game.max_accel, -dphi]), np.array([game.max_accel, dphi])
 
 

@@ -16,7 +16,7 @@ import numpy as np
 import pyarrow as pa
 
 from stages.artifacts import Schema
-from stages.params import ENVIRONMENT_PROPERTIES, ObstacleWorldParams
+from stages.params import ENVIRONMENT_PROPERTIES, FAULT_MODES, ObstacleWorldParams
 from stages.simulate import labels as labels_mod
 from stages.simulate import lidar
 from stages.simulate.camera import SceneRenderer, apply_effects, encode_png
@@ -179,7 +179,7 @@ def contact_sheet(samples: dict, title: str = "Obstacle world: sample frames per
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = [r for r in (*ENVIRONMENT_PROPERTIES, "ground", "sky", "tilted", "black")
+    rows = [r for r in (*ENVIRONMENT_PROPERTIES, *FAULT_MODES)
             if any((w, r) in samples for w in WORLDS)]
     ncol = {w: max((len(samples.get((w, r), [])) for r in rows), default=0) for w in WORLDS}
     cols = [(w, i) for w in WORLDS for i in range(ncol[w])]
