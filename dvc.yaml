@@ -332,6 +332,62 @@ stages:
       - plots/cluster_pursuit:
           cache: false
 
+  predict_pursuit:
+    cmd: python -m stages.predict.pursuit
+    deps:
+      - data/simulate/pursuit_train.parquet
+      - data/simulate/pursuit_test.parquet
+      - data/train/pursuit_full.zip
+      - data/record/pursuit_games.parquet
+      - data/cluster/pursuit_clusterer.joblib
+      - stages/predict/pursuit.py
+      - stages/predict/models.py
+      - stages/predict/pursuit_competency.py
+      - stages/predict/pursuit_figures.py
+      - stages/predict/pursuit_history.py
+      - stages/predict/pursuit_tokens.py
+      - stages/predict/risk.py
+      - stages/predict/supervisor.py
+      - stages/cluster/behaviours.py
+      - stages/cluster/commitment.py
+      - stages/encode/npz.py
+      - stages/encode/topics.py
+      - stages/hooks.py
+      - stages/record/activations.py
+      - stages/schemas.py
+      - stages/simulate/baselines.py
+      - stages/simulate/dynamics.py
+      - stages/simulate/env.py
+      - stages/simulate/games.py
+      - stages/simulate/play.py
+      - stages/simulate/render.py
+      - stages/simulate/scenarios.py
+      - stages/simulate/tracker.py
+      - stages/train/ddpg.py
+      - stages/train/pursuit_policy.py
+      # unpickling the clusterer imports these (not an import of the code above)
+      - stages/cluster/strategies.py
+      - stages/cluster/embedding.py
+      - stages/artifacts.py
+    params:
+      - predict.pursuit
+      - simulate.pursuit.game
+      - train.pursuit
+      - record.pursuit.distance_bins
+      - record.pursuit.speed_bins
+      - cluster.pursuit.behaviours
+      - cluster.pursuit.commitment
+    outs:
+      - data/predict/pursuit_history.parquet
+      - data/predict/pursuit_assessments.parquet
+      - data/predict/pursuit_models
+    metrics:
+      - metrics/predict_pursuit.json:
+          cache: false
+    plots:
+      - plots/predict_pursuit:
+          cache: false
+
 plots:
   - captures_by_target_speed:
       template: linear

@@ -356,3 +356,42 @@ predict:
       train_world: 500
       test_world: 400
       fault: 100
+  # The pursuit agent's competency (issue 13): its history, P(capture) before and during the game,
+  # and the pursue / wait / decline supervisor with the abort rule.
+  pursuit:
+    seed: 0
+    history_games: 10000
+    zero_wait_share: 0.5
+    calibrate_fraction: 0.3
+    check_times: [10, 30, 60, 120]
+    reevaluate_every: 30
+    max_wait: 120
+    commitment_window: 20
+    tokens:
+      n_bins: 8
+      top_units: 3
+      stride: 5
+      fit_games: 300
+    topics:
+      library: tomotopy
+      documents: frame
+      gamma: 1.0
+      alpha: 3.0
+      eta: 0.01
+      initial_k: 10
+      iterations: 200
+      infer_iterations: 50
+      min_topic_share: 0.01
+      max_docs: 3000
+    tree:
+      max_iter: 200
+      learning_rate: 0.05
+      max_depth: 4
+      max_leaf_nodes: 31
+      l2_regularization: 0.0
+      early_stopping: true
+    calibration: isotonic
+    thresholds: 51
+    max_captures_lost: 0.05
+    reliability_bins: 10
+    batch_size: 500

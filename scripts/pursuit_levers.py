@@ -34,6 +34,12 @@ LEVERS: dict[str, dict] = {
     "batch_256": {"batch_size": 256},
     "lr_decay": {"learning_rate_final": 1.0e-4},
     "lr_3e-4": {"learning_rate": 3.0e-4},
+    # round 2: the single levers that won on the selection set, combined (each row still names all it changes)
+    "bn_td3": {"batch_norm": True, "twin_critics": True, "policy_delay": 2, "target_policy_noise": 0.2},
+    "bn_td3_potential": {"batch_norm": True, "twin_critics": True, "policy_delay": 2, "target_policy_noise": 0.2,
+                         "reward": "potential"},
+    "bn_td3_lr_decay": {"batch_norm": True, "twin_critics": True, "policy_delay": 2, "target_policy_noise": 0.2,
+                        "learning_rate_final": 1.0e-4},
 }
 
 

@@ -858,6 +858,49 @@ class TriageParams:
 
 
 @dataclasses.dataclass(frozen=True)
+class PursuitTokenParams:
+    """predict.pursuit.tokens: the pursuit front end of the encoder (stages.predict.pursuit_tokens)."""
+
+    n_bins: int = spec(8, ge=2, doc="quantile bins per actor input feature")
+    top_units: int = spec(3, ge=0, doc="most active hidden units named per decision")
+    stride: int = spec(5, ge=1, doc="a prefix document takes every this-th decision")
+    fit_games: int = spec(300, ge=1, doc="history games whose decisions fit the bins")
+
+
+@dataclasses.dataclass(frozen=True)
+class PredictPursuitParams:
+    """predict.pursuit: the pursuit agent's competency — history, capture prediction, supervisor."""
+
+    seed: int = spec(0, ge=0, doc="seed of the calibration split, the models and the topic model")
+    history_games: int = spec(10000, ge=10, doc="train-stream scenarios (after the validation and selection "
+                                                 "sets) the agent plays as its history")
+    zero_wait_share: float = spec(0.5, gt=0, le=1, doc="share of the history pursued from t = 0; the rest is "
+                                                       "split evenly over the later decision times")
+    calibrate_fraction: float = spec(0.3, gt=0, lt=1, doc="history games held out to calibrate (by game)")
+    check_times: tuple[int, ...] = spec((10, 30, 60, 120), ge=1, doc="in-game prediction times (s)")
+    reevaluate_every: int = spec(30, ge=1, doc="a waiting supervisor re-evaluates every this many seconds")
+    max_wait: int = spec(120, ge=0, doc="it declines after waiting this long")
+    commitment_window: int = spec(20, ge=2, doc="trailing decisions of the in-situ commitment")
+    tokens: PursuitTokenParams = spec(PursuitTokenParams(), doc="prefix tokens")
+    topics: TopicParams = spec(TopicParams(documents="frame", iterations=200, max_docs=3000),
+                               doc="the HDP over prefix documents (documents: frame = one per game prefix)")
+    tree: TreeModelParams = spec(TreeModelParams(max_depth=4, learning_rate=0.05), doc="the gradient-boosted models")
+    calibration: str = spec("isotonic", choices=("isotonic", "sigmoid"), doc="calibration map")
+    thresholds: int = spec(51, ge=2, doc="supervisor / abort thresholds evaluated on [0, 1]")
+    max_captures_lost: float = spec(0.05, ge=0, le=1, doc="the energy-saving metric's bound on captures lost")
+    reliability_bins: int = spec(10, ge=2, doc="bins of the reliability diagram and ECE")
+    batch_size: int = spec(500, ge=1, doc="games played together (bounds the activation memory)")
+
+    def __post_init__(self) -> None:
+        if self.topics.documents != "frame":
+            raise ParamsError("params.yaml: predict.pursuit.topics.documents must be 'frame' (one document per "
+                              f"game prefix), got {self.topics.documents!r}")
+        if self.max_wait % self.reevaluate_every:
+            raise ParamsError("params.yaml: predict.pursuit.max_wait must be a multiple of reevaluate_every "
+                              f"({self.reevaluate_every}), got {self.max_wait}")
+
+
+@dataclasses.dataclass(frozen=True)
 class PredictObstacleParams:
     """predict.obstacles: strategy and performance predictors, conditions, analyzer, triage."""
 

@@ -303,3 +303,32 @@ def test_full_pipeline_tiny(tmp_path):
     check_pursuit_artifacts(root, params)
     em = check_encode_artifacts(root)
     check_cluster_and_predict_artifacts(root, em["topics"], em["topics"] * em["layout_blocks"])
+    check_pursuit_competency_artifacts(root, params)
+
+
+def check_pursuit_competency_artifacts(root: Path, params: dict) -> None:
+    """cluster_pursuit's control of the separability claim and predict_pursuit's bank, predictions and
+    supervisor, at tiny scale (the numbers are not meaningful here; their presence and ranges are)."""
+    cm = json.loads((root / "metrics/cluster_pursuit.json").read_text())
+    assert {"inputs", "behaviours", "actions"} <= set(cm["separability"])
+    probe = cm["inputs_vs_behaviours"]["linear_probe"]
+    assert set(probe["r2_by_layer"]) == {"hidden1", "hidden2", "output"}
+    assert -1.0 <= cm["inputs_vs_behaviours"]["strategy_ari_inputs_vs_behaviours"] <= 1.0
+    assert "length_controlled" in cm["commitment"] and "length_normalised" in cm["commitment"]
+    pm = json.loads((root / "metrics/predict_pursuit.json").read_text())
+    pp = params["predict"]["pursuit"]
+    n_test = params["simulate"]["pursuit"]["n_test"]
+    assert pm["test_games"] == n_test
+    assert set(pm["in_game"]) == {str(t) for t in pp["check_times"]}
+    for name, s in pm["pre_game"].items():
+        assert s["games"] == n_test and 0.0 <= s["brier"] <= 1.0, name
+    best = pm["supervisor"]["energy_saved_at_max_lost"]["supervisor (pursue / wait / decline)"]
+    assert best["captures_lost_share"] is None or best["captures_lost_share"] <= pp["max_captures_lost"] + 1e-9
+    bank = pd.read_parquet(root / "data/predict/pursuit_history.parquet")
+    assert set(bank["wait"]) <= set(range(0, pp["max_wait"] + 1, pp["reevaluate_every"]))
+    assert (bank["distance"] >= bank["hold_distance"] - 1e-6).all()
+    assessed = pd.read_parquet(root / "data/predict/pursuit_assessments.parquet")
+    assert len(assessed) == n_test
+    for col in [c for c in assessed.columns if c.startswith("p_")]:
+        v = assessed[col].dropna()
+        assert ((v >= 0) & (v <= 1)).all(), col
