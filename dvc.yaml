@@ -299,6 +299,7 @@ stages:
       - data/record/pursuit_games.parquet
       - data/record/pursuit_steps.parquet
       - stages/cluster/pursuit.py
+      - stages/cluster/pursuit_io.py
       - stages/cluster/pursuit_analysis.py
       - stages/cluster/pursuit_descriptors.py
       - stages/cluster/pursuit_figures.py

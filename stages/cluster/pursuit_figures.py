@@ -7,6 +7,7 @@ matplotlib figure.
 """
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import matplotlib
@@ -16,6 +17,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 
+from stages import artifacts  # noqa: E402
+from stages.cluster import figures  # noqa: E402
 from stages.cluster.figures import (POINT_STYLE, embedding_by_strategy, marker_size,  # noqa: E402
                                     scatter_by_outcome, separability_text)
 from stages.params import GameParams  # noqa: E402
@@ -143,3 +146,37 @@ def gallery_name(row: Mapping) -> str:
     """``outcome_distance_angle_speed_id.png`` (distance in m, angle in rad, speed in m/s)."""
     return (f"{row['outcome']}_{row['initial_distance']:.0f}_{row['initial_angle']:.2f}_"
             f"{row['target_speed']:.2f}_{int(row['game_id'])}.png")
+
+
+def write_figures(result, games: pd.DataFrame, params, plots: Path) -> None:
+    """The cluster stage's CSV series and Figures 17–25 (plus the commitment-vs-length control) of an
+    :class:`~stages.cluster.pursuit_analysis.Introspection`."""
+    frame = (result.strategies[["game_id", "strategy", "outcome"]]
+             .merge(result.commitment[["game_id", "commitment", "normalised_commitment", "steps"]], on="game_id"))
+    s, summary = result.strategies, result.summary
+    mw = result.metrics["commitment"]["mann_whitney"]
+    sep = result.metrics["separability"]
+    artifacts.write_csv(result.elbow, plots / "elbow.csv")
+    artifacts.write_csv(summary, plots / "strategies.csv")
+    artifacts.write_csv(summary[["strategy", "label", "games", "behind_share", "favourable_share",
+                                 "mean_initial_distance", "mean_target_speed"]], plots / "conditions_by_strategy.csv")
+    artifacts.write_csv(s.assign(strategy=s["strategy"].astype(str)), plots / "embedding.csv")
+    artifacts.write_csv(frame, plots / "commitment.csv")
+    artifacts.save_figure(umap_by_outcome(s, sep["behaviours"], sep["actions"], sep.get("inputs")),
+                          plots / "fig17_umap_by_outcome.png")
+    artifacts.save_figure(figures.elbow(result.elbow, "Elbow analysis (Figure 18)"), plots / "fig18_elbow.png")
+    artifacts.save_figure(figures.strategy_outcomes(summary, OUTCOME_NAMES, OUTCOME_COLOURS,
+                                                    count_column="games", ylabel="share of games",
+                                                    title="Strategy × outcome (Figure 19)"),
+                          plots / "fig19_strategy_outcomes.png")
+    artifacts.save_figure(umap_by_strategy(s, summary, result.clusterer.cluster_centers_),
+                          plots / "fig20_umap_by_strategy.png")
+    artifacts.save_figure(umap_by_condition(s, games), plots / "fig21_umap_by_condition.png")
+    outcome_of = dict(zip(s["game_id"].astype(int), s["outcome"]))
+    artifacts.save_figure(volatility_curves(result.commitment, outcome_of,
+                                                            params.max_volatility_curves, params.seed),
+                          plots / "fig23_volatility.png")
+    artifacts.save_figure(commitment_by_outcome(frame, mw), plots / "fig24_commitment_by_outcome.png")
+    artifacts.save_figure(commitment_vs_length(frame), plots / "fig24b_commitment_vs_length.png")
+    artifacts.save_figure(commitment_by_strategy(frame, summary),
+                          plots / "fig25_commitment_by_strategy.png")

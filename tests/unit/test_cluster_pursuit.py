@@ -11,7 +11,8 @@ from stages.cluster import figures, pursuit_figures
 from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
-from stages.cluster.pursuit import ACTIVATIONS_SCHEMA, COMMITMENT_SCHEMA, STRATEGIES_SCHEMA, iter_activations
+from stages.cluster.pursuit import COMMITMENT_SCHEMA, STRATEGIES_SCHEMA
+from stages.cluster.pursuit_io import ACTIVATIONS_SCHEMA, iter_activations
 from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
 from stages.params import ClusterPursuitParams, EmbeddingParams, KChoiceParams
 
