@@ -118,7 +118,7 @@ train:
     learning_rate: 1.0e-3
     learning_rate_final: 0.0
     hidden: [400, 300]
-    batch_norm: false
+    batch_norm: true
     obs_transform: egocentric
     reward: closing
     reward_scale: 1.0e-3

@@ -2,9 +2,9 @@
 exactly one train.pursuit value from params.yaml, scored on the selection set (train-stream
 scenarios that neither train nor pick the checkpoint). The test games are not touched.
 
-    python scripts/pursuit_levers.py [--jobs 2] [--only NAME ...] [--out plots/train_pursuit/levers.csv]
+    python scripts/pursuit_levers.py [--jobs 2] [--only NAME ...] [--variant full] [--out plots/train_pursuit/levers.csv]
 
-Each run is the full variant with the default budget; prints and writes one row per run: the
+Each run is one variant (default: full) with the default budget; prints and writes one row per run: the
 selection-set capture rate (what defaults are chosen on), the best validation rate and its step,
 and the wall time (noisy: a shared machine).
 """
@@ -40,15 +40,17 @@ LEVERS: dict[str, dict] = {
                          "reward": "potential"},
     "bn_td3_lr_decay": {"batch_norm": True, "twin_critics": True, "policy_delay": 2, "target_policy_noise": 0.2,
                         "learning_rate_final": 1.0e-4},
+    # the budget confound of the full vs no_covariance ablation: twice the default steps
+    "budget_x2": {"total_timesteps": 240000},
 }
 
 
-def run(name: str, game: GameParams, base: TrainPursuitParams, scenarios: dict) -> dict:
-    """Train the full variant with one lever changed; its scores."""
+def run(name: str, game: GameParams, base: TrainPursuitParams, scenarios: dict, variant: str = "full") -> dict:
+    """Train ``variant`` with one lever changed; its scores."""
     params = dataclasses.replace(base, **LEVERS[name])
     t0 = time.perf_counter()
-    _, history = train_ddpg(params, game, "full", scenarios)
-    return {"lever": name, "changes": str(LEVERS[name]), "select_capture_rate": history.select_capture_rate,
+    _, history = train_ddpg(params, game, variant, scenarios)
+    return {"lever": name, "variant": variant, "changes": str(LEVERS[name]), "select_capture_rate": history.select_capture_rate,
             "best_val_capture_rate": history.best_capture_rate, "best_step": history.best_step,
             "final_val_capture_rate": history.rows[-1]["val_capture_rate"],
             "steps": history.rows[-1]["step"], "minutes": (time.perf_counter() - t0) / 60,
@@ -60,6 +62,7 @@ def main() -> None:
     ap.add_argument("--jobs", type=int, default=2)
     ap.add_argument("--only", nargs="*", choices=sorted(LEVERS))
     ap.add_argument("--out", default="plots/train_pursuit/levers.csv")
+    ap.add_argument("--variant", default="full", choices=("full", "no_covariance", "no_uncertainty"))
     args = ap.parse_args()
     names = args.only or list(LEVERS)
     # Read once here: every run sees the same params and scenarios, whatever is edited meanwhile.
@@ -70,14 +73,17 @@ def main() -> None:
     n = len(names)
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = []
-        for row in pool.map(run, names, [game] * n, [base] * n, [scenarios] * n):
+        for row in pool.map(run, names, [game] * n, [base] * n, [scenarios] * n, [args.variant] * n):
             rows.append(row)
             print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items() if k != "curve"},
                   flush=True)
     table = pd.DataFrame(rows)
     if os.path.exists(args.out) and args.only:
         old = pd.read_csv(args.out)
-        table = pd.concat([old[~old["lever"].isin(names)], table], ignore_index=True)
+        if "variant" not in old:
+            old["variant"] = "full"
+        same = old["lever"].isin(names) & (old["variant"] == args.variant)
+        table = pd.concat([old[~same], table], ignore_index=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     table.to_csv(args.out, index=False)
     print(table.drop(columns="curve").to_string(index=False))

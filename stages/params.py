@@ -488,7 +488,8 @@ class TrainPursuitParams:
     learning_rate_final: float = spec(0.0, ge=0, doc="if > 0, the learning rate decays linearly to this by the "
                                                      "end of training (0: constant)")
     hidden: tuple[int, ...] = spec((400, 300), ge=1, doc="hidden layer widths (Table 8: 400 × 300)")
-    batch_norm: bool = spec(False, doc="batch normalisation on the hidden layers (the seed's setting; off learns faster here)")
+    batch_norm: bool = spec(False, doc="batch normalisation on the hidden layers (the seed's setting; chosen on the "
+                                       "selection set, scripts/pursuit_levers.py)")
     obs_transform: str = spec("egocentric", choices=("egocentric", "scaled"),
                               doc="input transform of the variants with velocities (full, no_covariance); "
                                   "no_uncertainty always uses scaled")
