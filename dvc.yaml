@@ -341,6 +341,7 @@ stages:
       - data/train/pursuit_full.zip
       - data/record/pursuit_games.parquet
       - data/cluster/pursuit_clusterer.joblib
+      - data/cluster/pursuit_strategies.parquet
       - stages/predict/pursuit.py
       - stages/predict/models.py
       - stages/predict/pursuit_competency.py

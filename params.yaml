@@ -391,7 +391,7 @@ predict:
       l2_regularization: 0.0
       early_stopping: true
     calibration: isotonic
-    thresholds: 51
+    thresholds: 201
     max_captures_lost: 0.05
     reliability_bins: 10
     batch_size: 500

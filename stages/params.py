@@ -887,7 +887,7 @@ class PredictPursuitParams:
                                doc="the HDP over prefix documents (documents: frame = one per game prefix)")
     tree: TreeModelParams = spec(TreeModelParams(max_depth=4, learning_rate=0.05), doc="the gradient-boosted models")
     calibration: str = spec("isotonic", choices=("isotonic", "sigmoid"), doc="calibration map")
-    thresholds: int = spec(51, ge=2, doc="supervisor / abort thresholds evaluated on [0, 1]")
+    thresholds: int = spec(201, ge=2, doc="supervisor / abort thresholds evaluated on [0, 1]")
     max_captures_lost: float = spec(0.05, ge=0, le=1, doc="the energy-saving metric's bound on captures lost")
     reliability_bins: int = spec(10, ge=2, doc="bins of the reliability diagram and ECE")
     batch_size: int = spec(500, ge=1, doc="games played together (bounds the activation memory)")

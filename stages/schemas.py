@@ -88,3 +88,18 @@ def activation_schema(name: str, dim: int) -> Schema:
         ("step", pa.int32()),
         ("activations", pa.list_(pa.float16(), dim)),
     ]))
+
+
+# The cluster stage's pursuit tables (v2: the inputs' embedding, input_x/y; the length-normalised
+# commitment and the game's steps).
+STRATEGIES_SCHEMA = Schema("pursuit_strategies", 2, pa.schema([
+    ("game_id", pa.int64()), ("x", pa.float32()), ("y", pa.float32()), ("strategy", pa.int32()),
+    ("strategy_label", pa.string()), ("action_x", pa.float32()), ("action_y", pa.float32()),
+    ("input_x", pa.float32()), ("input_y", pa.float32()), ("outcome", pa.string()),
+]))
+COMMITMENT_SCHEMA = Schema("pursuit_commitment", 2, pa.schema([
+    ("game_id", pa.int64()), ("commitment", pa.float64()), ("normalised_commitment", pa.float64()),
+    ("steps", pa.int32()), ("peak_start", pa.int32()),
+    ("horizon_starts", pa.list_(pa.int32())), ("volatility", pa.list_(pa.float64())),
+]))
+

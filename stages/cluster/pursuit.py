@@ -22,6 +22,7 @@ from stages.cluster.core import gallery_picks
 from stages.cluster.pursuit_analysis import introspect
 from stages.cluster.pursuit_io import load_recordings
 from stages.params import ClusterPursuitParams, GameParams, TrainPursuitParams, load_params, to_dict
+from stages.schemas import COMMITMENT_SCHEMA, STRATEGIES_SCHEMA
 
 log = logging.getLogger(__name__)
 OUT = artifacts.DATA_DIR / "cluster"
@@ -29,18 +30,6 @@ PLOTS = artifacts.PLOTS_DIR / "cluster_pursuit"
 GALLERY = OUT / "pursuit_gallery"
 CLUSTERER = OUT / "pursuit_clusterer.joblib"
 TIMINGS = OUT / "pursuit_timings.json"
-
-# v2: the inputs' embedding (input_x, input_y); the length-normalised commitment and the game's steps.
-STRATEGIES_SCHEMA = artifacts.Schema("pursuit_strategies", 2, pa.schema([
-    ("game_id", pa.int64()), ("x", pa.float32()), ("y", pa.float32()), ("strategy", pa.int32()),
-    ("strategy_label", pa.string()), ("action_x", pa.float32()), ("action_y", pa.float32()),
-    ("input_x", pa.float32()), ("input_y", pa.float32()), ("outcome", pa.string()),
-]))
-COMMITMENT_SCHEMA = artifacts.Schema("pursuit_commitment", 2, pa.schema([
-    ("game_id", pa.int64()), ("commitment", pa.float64()), ("normalised_commitment", pa.float64()),
-    ("steps", pa.int32()), ("peak_start", pa.int32()),
-    ("horizon_starts", pa.list_(pa.int32())), ("volatility", pa.list_(pa.float64())),
-]))
 
 
 def main() -> None:

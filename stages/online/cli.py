@@ -2,6 +2,7 @@
 
     caml assess IMAGE|DIR|frames.parquet ...     one JSON line per frame on stdout
     caml serve [--host 127.0.0.1] [--port 8000]  the service and the UI (http://127.0.0.1:8000/)
+    caml play GAME_ID [--out game.gif]           a pursuit test game with its live competency overlay
 """
 from __future__ import annotations
 
@@ -131,8 +132,26 @@ def cmd_serve(args) -> int:
     return EXIT_OK
 
 
+def cmd_play(args) -> int:
+    from stages import artifacts
+    from stages.online.pursuit_play import render_gif
+
+    out = Path(args.out or f"pursuit_game_{args.game_id}.gif")
+    try:
+        n = render_gif(args.game_id, out, Path(args.root), every=args.every, fps=args.fps)
+    except artifacts.ArtifactError as exc:
+        print(f"caml play: {exc}", file=sys.stderr)
+        return EXIT_ARTIFACTS
+    except ValueError as exc:
+        print(f"caml play: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    print(f"{out}: {n} frames")
+    return EXIT_OK
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="caml", description="Competency-aware assessment of the obstacle classifier.")
+    ap = argparse.ArgumentParser(prog="caml", description="Competency-aware assessment of the obstacle classifier "
+                                                          "and the pursuit agent.")
     sub = ap.add_subparsers(dest="command", required=True)
     a = sub.add_parser("assess", help="assess frames; one JSON line per frame",
                        formatter_class=argparse.RawDescriptionHelpFormatter, epilog=FIELDS)
@@ -148,7 +167,16 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--root", default=".")
     s.add_argument("--store", default=None)
     s.set_defaults(func=cmd_serve)
+    g = sub.add_parser("play", help="render a pursuit test game (GIF) with its live competency overlay")
+    g.add_argument("game_id", type=int, help="a test game id (data/simulate/pursuit_test.parquet)")
+    g.add_argument("--out", default=None, help="the GIF to write (default pursuit_game_<id>.gif)")
+    g.add_argument("--every", type=int, default=5, help="a frame every this many steps (default 5)")
+    g.add_argument("--fps", type=int, default=8, help="frames per second (default 8)")
+    g.add_argument("--root", default=".")
+    g.set_defaults(func=cmd_play)
     args = ap.parse_args(argv)
+    if getattr(args, "every", 1) < 1 or getattr(args, "fps", 1) < 1:
+        ap.error("--every and --fps must be ≥ 1")
     if getattr(args, "batch", 1) < 1:
         ap.error("--batch must be ≥ 1")
     return args.func(args)

@@ -30,11 +30,12 @@ from stages.encode.topics import TopicModel
 from stages.params import (ClusterPursuitParams, GameParams, PredictPursuitParams, RecordPursuitParams,
                            TrainPursuitParams, load_params, to_dict)
 from stages.predict import pursuit_figures
-from stages.predict.models import make_model
-from stages.predict.pursuit_competency import BinnedRate, fit_calibrated, probability_scores, reliability, tree_for
+from stages.predict.models import Predictor, make_model
+from stages.predict.pursuit_competency import (BinnedRate, ConstantClass, fit_calibrated, probability_scores,
+                                               reliability, tree_for)
 from stages.predict.pursuit_history import Played, PlaySettings, fit_tokeniser, play_and_record
 from stages.predict.supervisor import WaitOutcomes, abort_tradeoff, oracle, saved_at_loss, tradeoff
-from stages.schemas import GAMES_SCHEMA
+from stages.schemas import GAMES_SCHEMA, STRATEGIES_SCHEMA
 from stages.simulate.dynamics import capture_bound
 from stages.simulate.games import OBS_LAYOUT, PursuitGames
 from stages.simulate.scenarios import SCENARIO_SCHEMA
@@ -45,6 +46,7 @@ OUT = artifacts.DATA_DIR / "predict"
 MODELS = OUT / "pursuit_models"
 PLOTS = artifacts.PLOTS_DIR / "predict_pursuit"
 CONDITIONS = ["initial_distance", "initial_angle", "target_speed"]
+MANIFEST_SCHEMA, MANIFEST_VERSION = "caml.pursuit_competency", 1
 HISTORY_SCHEMA = artifacts.Schema("pursuit_history", 1, pa.schema([
     ("game_id", pa.int64()), ("seed", pa.int64()), ("wait", pa.int32()), ("outcome", pa.string()),
     ("steps", pa.int32()), ("distance", pa.float64()), ("hold_distance", pa.float64()), ("started", pa.bool_()),
@@ -173,12 +175,16 @@ def main() -> None:
 
     # -- in the game: raw prefix vs topics of the prefix, strategy, in-situ commitment ------------
     in_game: dict = {}
+    in_game_models: dict[str, Predictor] = {}
     p_at = np.full((len(win_test), len(checks)), np.nan)
     dist_at = np.zeros_like(p_at)
     for j, t in enumerate(checks):
         live_h, live_t = ~np.isnan(hist0.prefix[t][:, 0]), ~np.isnan(test0.prefix[t][:, 0])
         names = [f"prefix_{i}" for i in range(hist0.prefix[t].shape[1])]
         raw = _fit(hist0.prefix[t][live_h], win0[live_h], cal0[live_h], names, params)
+        in_game_models[f"in_game_{t}"] = raw
+        in_game_models[f"strategy_{t}"] = strategy_model(hist0.prefix[t][live_h & ~cal0], strategy0[live_h & ~cal0],
+                                                         names, params)
         p_at[live_t, j] = raw.calibrated(test0.prefix[t][live_t])
         on_topics = _fit(topic_h[t][live_h], win0[live_h], cal0[live_h], tnames, params)
         commit = test0.in_situ_commitment[t][live_t]
@@ -187,8 +193,8 @@ def main() -> None:
             "raw_prefix": probability_scores(win_test[live_t], p_at[live_t, j], params.reliability_bins),
             "topics": probability_scores(win_test[live_t], on_topics.calibrated(topic_t[t][live_t]),
                                          params.reliability_bins),
-            "strategy_accuracy": strategy_accuracy(hist0.prefix[t][live_h & ~cal0], strategy0[live_h & ~cal0],
-                                                   test0.prefix[t][live_t], strategy_test[live_t], params),
+            "strategy_accuracy": float((in_game_models[f"strategy_{t}"].predict(test0.prefix[t][live_t])
+                                        == strategy_test[live_t]).mean()) if live_t.any() else None,
             "strategy_majority_share": float(np.bincount(strategy_test[live_t]).max() / max(int(live_t.sum()), 1)),
             "in_situ_commitment_auroc": rank_auroc(win_test[live_t], commit),
         }
@@ -228,10 +234,20 @@ def main() -> None:
                     artifacts.Schema("pursuit_assessments", 1, pa.Schema.from_pandas(assess, preserve_index=False)),
                     meta)
     MODELS.mkdir(parents=True, exist_ok=True)
-    for name, model in {"conditions": on_conditions, "start_now": start_now, "topics_t0": on_topics0}.items():
+    models = {"conditions": on_conditions, "start_now": start_now, "topics_t0": on_topics0, **in_game_models}
+    for name, model in models.items():
         model.save(MODELS / f"{name}.joblib")
-    artifacts.write_json({"tokeniser": tokeniser.to_dict(), "waits": waits, "check_times": checks},
-                         MODELS / "pursuit_encoder.json")
+    named = artifacts.read("cluster/pursuit_strategies", STRATEGIES_SCHEMA, columns=["strategy", "strategy_label"])
+    strategy_labels = dict(zip(named["strategy"].to_pylist(), named["strategy_label"].to_pylist()))
+    artifacts.write_json({
+        "schema": MANIFEST_SCHEMA, "version": MANIFEST_VERSION, "game": to_dict(game),
+        "obs_transform": train_p.obs_transform, "tokeniser": tokeniser.to_dict(), "waits": waits,
+        "check_times": checks, "commitment_window": params.commitment_window,
+        "signed_channels": list(cluster_p.commitment.signed_channels),
+        "supervisor_threshold": at_loss["supervisor (pursue / wait / decline)"]["threshold"],
+        "abort_threshold": at_loss["abort rule (raw prefix)"]["threshold"],
+        "max_captures_lost": params.max_captures_lost, "strategy_labels": strategy_labels,
+        "models": {name: f"{name}.joblib" for name in models}}, MODELS / "pursuit_competency.json")
     metrics = {
         "history": {"games": int(len(bank)), "pursued_from_t0": int(len(hist0.games)),
                     "capture_rate_t0": float(win0.mean()), "topics": int(topics.n_topics_),
@@ -262,15 +278,14 @@ def main() -> None:
              100 * params.max_captures_lost)
 
 
-def strategy_accuracy(X_fit, s_fit, X_test, s_test, params: PredictPursuitParams) -> float | None:
-    """Accuracy of a gradient-boosted strategy classifier on the prefix features (the one strategy
-    itself where the fit rows hold only one)."""
-    if not len(s_test) or not len(s_fit):
-        return None
-    if len(np.unique(s_fit)) < 2:
-        return float((s_test == s_fit[0]).mean())
+def strategy_model(X_fit, s_fit, names: list[str], params: PredictPursuitParams) -> Predictor:
+    """A gradient-boosted strategy classifier on the prefix features (a constant where the fit rows
+    hold one strategy)."""
+    classes = sorted(int(c) for c in np.unique(s_fit)) or [0]
+    if len(classes) < 2:
+        return Predictor("constant", ConstantClass(classes[0]), list(names), classes)
     model = make_model("hgb", tree_for(s_fit, params.tree), None, params.seed).fit(X_fit, s_fit)
-    return float((model.predict(X_test) == s_test).mean())
+    return Predictor("hgb", model, list(names), [int(c) for c in model.classes_])
 
 
 def rank_auroc(win: np.ndarray, score: np.ndarray) -> float | None:

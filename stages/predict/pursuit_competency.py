@@ -63,6 +63,19 @@ class ConstantRate:
         return np.c_[np.full(n, 1.0 - self.rate), np.full(n, self.rate)]
 
 
+@dataclass
+class ConstantClass:
+    """Predicts one class whatever the features (a history whose fit rows hold a single class)."""
+
+    label: int
+
+    def predict_proba(self, X) -> np.ndarray:
+        return np.ones((len(np.asarray(X)), 1))
+
+    def predict(self, X) -> np.ndarray:
+        return np.full(len(np.asarray(X)), self.label)
+
+
 def tree_for(y: np.ndarray, tree: TreeModelParams) -> TreeModelParams:
     """``tree`` without early stopping where a class is too rare for its internal stratified split."""
     _, counts = np.unique(np.asarray(y), return_counts=True)

@@ -332,3 +332,13 @@ def check_pursuit_competency_artifacts(root: Path, params: dict) -> None:
     for col in [c for c in assessed.columns if c.startswith("p_")]:
         v = assessed[col].dropna()
         assert ((v >= 0) & (v <= 1)).all(), col
+    # caml play: a test game's GIF with the live overlay, from the saved models
+    from PIL import Image
+
+    gif = root / "game.gif"
+    r = run(root, sys.executable, "-m", "stages.online.cli", "play", "3", "--out", gif, "--every", "10", timeout=300)
+    assert "frames" in r.stdout
+    with Image.open(gif) as im:
+        assert im.n_frames >= 2
+    bad = run(root, sys.executable, "-m", "stages.online.cli", "play", "999999", "--out", root / "x.gif", check=False)
+    assert bad.returncode == 2 and "not a test game" in bad.stderr
