@@ -56,7 +56,7 @@ def synthetic_actions(n: int, seed: int = 0):
 
 
 def write_parquet(n: int, path: Path) -> None:
-    from stages.cluster.pursuit import ACTIVATIONS_SCHEMA
+    from stages.cluster.pursuit_io import ACTIVATIONS_SCHEMA
 
     with artifacts.table_writer(path, ACTIVATIONS_SCHEMA) as w:
         for gid, m in synthetic_games(n):
@@ -78,7 +78,7 @@ def main() -> None:
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
         if args.parquet:
-            from stages.cluster.pursuit import iter_activations
+            from stages.cluster.pursuit_io import iter_activations
 
             path = Path(tmp) / "acts.parquet"
             t = time.perf_counter()

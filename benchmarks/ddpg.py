@@ -1,13 +1,10 @@
-"""DDPG benchmarks: training speed, recording speed, and what each lever buys. Prints figures.
+"""DDPG benchmarks: training and recording speed, and a profile. Prints figures.
 
     python -m benchmarks.ddpg speed                 # updates/s, env steps/s in training, record games/s
-    python -m benchmarks.ddpg levers --steps 40000 '{"batch_norm": true}' '{"batch_norm": false}'
     python -m benchmarks.ddpg profile               # where a short training run spends its time
 
-``levers`` trains each configuration (JSON overrides of train.pursuit in params.yaml) on the same
-train scenarios for the same env steps, prints validation captures as training goes, and the
-test-set captures of its best-validation checkpoint (as the train stage keeps).
-Needs ``data/simulate/pursuit_train.parquet`` (``dvc repro simulate_pursuit``).
+What a lever buys is measured on the selection set by ``scripts/pursuit_levers.py`` (never on the
+test games). Needs ``data/simulate/pursuit_train.parquet`` (``dvc repro simulate_pursuit``).
 """
 from __future__ import annotations
 
@@ -15,7 +12,6 @@ import argparse
 import cProfile
 import dataclasses
 import io
-import json
 import pstats
 import time
 
@@ -24,7 +20,8 @@ import torch as th
 
 from stages import artifacts
 from stages.params import GameParams, TrainPursuitParams, load_params
-from stages.record.activations import activation_schema, recording
+from stages.record.activations import recording
+from stages.schemas import activation_schema
 from stages.simulate.play import play_games
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 from stages.train.ddpg import DDPGPolicy, make_model, split_validation
@@ -35,7 +32,7 @@ def _setup(overrides: dict) -> tuple[TrainPursuitParams, GameParams, dict, dict]
     game = load_params(GameParams, "simulate.pursuit.game")
     params = dataclasses.replace(load_params(TrainPursuitParams, "train.pursuit"), **overrides)
     scen = {k: np.asarray(v) for k, v in artifacts.read("simulate/pursuit_train", SCENARIO_SCHEMA).to_pydict().items()}
-    train, val = split_validation(scen, params.eval_games)
+    train, val, _ = split_validation(scen, params.eval_games, params.select_games)
     th.set_num_threads(params.torch_threads)
     return params, game, train, val
 
@@ -62,27 +59,6 @@ def speed(args: argparse.Namespace) -> None:
         print(f"recording {len(val['seed'])} games {label} activations: {len(val['seed']) / dt:.0f} games/s")
 
 
-def levers(args: argparse.Namespace) -> None:
-    configs = [json.loads(c) for c in args.configs] or [{}]
-    for overrides in configs:
-        params, game, train, val = _setup({**overrides, "total_timesteps": args.steps})
-        model = make_model(params, game, "full", train)
-        policy = DDPGPolicy("x", model, "full")
-        t0, curve, best = time.perf_counter(), [], (-1, None)
-        while model.num_timesteps < args.steps:
-            model.learn(args.every, reset_num_timesteps=model.num_timesteps == 0)
-            wins = int((play_games(policy, val, game, record_steps=False).games["outcome"] == "win").sum())
-            curve.append(f"{model.num_timesteps // 1000}k:{wins}")
-            if wins > best[0]:
-                best = (wins, {k: v.clone() for k, v in model.policy.state_dict().items()})
-        model.policy.load_state_dict(best[1])
-        test = {k: np.asarray(v) for k, v in artifacts.read("simulate/pursuit_test", SCENARIO_SCHEMA).to_pydict().items()}
-        test_wins = int((play_games(policy, test, game, record_steps=False).games["outcome"] == "win").sum())
-        print(f"{json.dumps(overrides)}: captures of {len(val['seed'])} validation games  " + " ".join(curve)
-              + f"; best-validation checkpoint captures {test_wins} of {len(test['seed'])} test games"
-              + f"  ({(time.perf_counter() - t0) / 60:.1f} min)", flush=True)
-
-
 def profile(args: argparse.Namespace) -> None:
     params, game, train, _ = _setup({"learning_starts": 500})
     model = make_model(params, game, "full", train)
@@ -102,11 +78,6 @@ def main() -> None:
     s = sub.add_parser("speed")
     s.add_argument("--steps", type=int, default=4000)
     s.set_defaults(func=speed)
-    lv = sub.add_parser("levers")
-    lv.add_argument("configs", nargs="*")
-    lv.add_argument("--steps", type=int, default=40000)
-    lv.add_argument("--every", type=int, default=8000)
-    lv.set_defaults(func=levers)
     p = sub.add_parser("profile")
     p.add_argument("--steps", type=int, default=2000)
     p.set_defaults(func=profile)
