@@ -99,6 +99,26 @@ def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay],
     return steps, out, outcome, game
 
 
+def readout(game_id: int, root: Path = Path(".")) -> dict:
+    """The competency readout of a test game as plain data: before the game, at each check time, at the end."""
+    _, ov, outcome, _ = overlays(game_id, root)
+    first = ov[0]
+    checks = [{"t": o.step, "p_capture": o.p_capture, "strategy": o.strategy, "abort": o.abort,
+               "commitment": o.commitment} for o in ov if o.p_source == f"at {o.step} s"]
+    return {"game_id": int(game_id), "outcome": outcome, "steps": len(ov), "p_capture_before": first.p_capture,
+            "supervisor": first.supervisor, "checks": checks, "aborted": bool(ov[-1].abort)}
+
+
+def gif_bytes(game_id: int, root: Path = Path("."), every: int = 10) -> bytes:
+    """The game's GIF with the overlay, as bytes (written through a temp file)."""
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "game.gif"
+        render_gif(game_id, path, root, every=every)
+        return path.read_bytes()
+
+
 def render_gif(game_id: int, out_path: Path, root: Path = Path("."), every: int = 5, fps: int = 8,
                size_px: int = 520) -> int:
     """Write the game's GIF with the overlay; returns the number of frames."""

@@ -2,7 +2,9 @@
 
 Routes: ``GET /`` (the UI, static files under /static), ``GET /health``, ``POST /assess`` (an image
 upload), ``POST /labels`` and ``POST /experiences`` (the Element Ingester), ``GET /gallery`` and
-``GET /gallery/{frame_id}.png`` (example frames of the recordings), OpenAPI docs at ``/docs``.
+``GET /gallery/{frame_id}.png`` (example frames of the recordings), ``GET /pursuit`` (the pursuit
+agent's page) with ``GET /pursuit/games/{game_id}.json`` and ``.gif`` (a test game's competency
+readout and its replay, from predict_pursuit's artifacts), OpenAPI docs at ``/docs``.
 A bad request is a 4xx with a message; only a broken deployment (missing artifacts) can give 5xx.
 """
 from __future__ import annotations
@@ -132,6 +134,33 @@ def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
     @app.get("/")
     def index() -> FileResponse:
         return FileResponse(STATIC / "index.html")
+
+    @app.get("/pursuit")
+    def pursuit_page() -> FileResponse:
+        return FileResponse(STATIC / "pursuit.html")
+
+    def _pursuit(call):
+        from stages.artifacts import ArtifactError
+
+        try:
+            with lock:         # one replay at a time: the DDPG policy and torch are shared
+                return call()
+        except ArtifactError as exc:
+            raise HTTPException(503, str(exc)) from None
+        except ValueError as exc:
+            raise HTTPException(404, str(exc)) from None
+
+    @app.get("/pursuit/games/{game_id}.json")
+    def pursuit_game(game_id: int) -> dict:
+        from stages.online.pursuit_play import readout
+
+        return _pursuit(lambda: readout(game_id, root))
+
+    @app.get("/pursuit/games/{game_id}.gif")
+    def pursuit_gif(game_id: int) -> Response:
+        from stages.online.pursuit_play import gif_bytes
+
+        return Response(_pursuit(lambda: gif_bytes(game_id, root)), media_type="image/gif")
 
     if STATIC.exists():
         app.mount("/static", StaticFiles(directory=STATIC), name="static")

@@ -9,12 +9,7 @@ from __future__ import annotations
 
 import base64
 import importlib.util
-import os
 import re
-import socket
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import httpx
@@ -24,9 +19,9 @@ import pytest
 pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
-HEALTH_TIMEOUT_S = 60
 UI_TIMEOUT_S = 30
 from stages.predict.assess import CONTINUE, OVERRIDE  # noqa: E402
+from tests.integration.serving import caml_serve  # noqa: E402
 
 
 def _screenshot_helpers():
@@ -47,49 +42,11 @@ from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 
-def _free_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
-def _log_tail(path: Path, n: int = 4000) -> str:
-    return path.read_text(errors="replace")[-n:] if path.exists() else "(no log)"
-
-
 @pytest.fixture(scope="module")
 def server(tiny_obstacle_repo, tmp_path_factory):
     """``caml serve`` on the tiny repo's artifacts, bound to loopback; yields its base URL."""
-    tmp = tmp_path_factory.mktemp("ui")
-    port = _free_port()
-    log = tmp / "serve.log"
-    env = dict(os.environ, PYTHONPATH=str(tiny_obstacle_repo))     # the copy's stages and static files
-    with log.open("wb") as out:
-        proc = subprocess.Popen([sys.executable, "-m", "stages.online.cli", "serve", "--root", str(tiny_obstacle_repo),
-                                 "--store", str(tmp / "store.sqlite"), "--host", "127.0.0.1", "--port", str(port)],
-                                cwd=tiny_obstacle_repo, env=env, stdout=out, stderr=subprocess.STDOUT)
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + HEALTH_TIMEOUT_S
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"caml serve exited {proc.returncode}:\n{_log_tail(log)}")
-            try:
-                if httpx.get(f"{url}/health", timeout=2).status_code == 200:
-                    break
-            except httpx.TransportError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail(f"caml serve did not answer /health within {HEALTH_TIMEOUT_S} s:\n{_log_tail(log)}")
-            time.sleep(0.5)
+    with caml_serve(tiny_obstacle_repo, tmp_path_factory.mktemp("ui")) as url:
         yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(timeout=10)
 
 
 @pytest.fixture(scope="module")
