@@ -33,6 +33,7 @@ class Overlay:
     commitment: float
     supervisor: str
     abort: bool
+    at_check: bool               # a check time: the in-game models predicted at this step
 
 
 def load(root: Path) -> tuple[dict, dict[str, Predictor], GameParams]:
@@ -50,7 +51,7 @@ def load(root: Path) -> tuple[dict, dict[str, Predictor], GameParams]:
 def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay], str, GameParams]:
     """Play test game ``game_id`` with the DDPG policy; the steps, one overlay per decision, the outcome."""
     from stages.cluster.commitment import volatility_curve
-    from stages.predict.pursuit_history import prefix_features
+    from stages.predict.pursuit_history import cumulative_distance, prefix_features
     from stages.record.activations import recording
     from stages.schemas import activation_schema
     from stages.simulate.games import OBSERVATION_COLUMNS, observation_from_steps
@@ -75,8 +76,7 @@ def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay],
         -1, ACTIVATION_DIM).astype(np.float32)
     inputs = actor_inputs(observation_from_steps({c: steps[c] for c in OBSERVATION_COLUMNS}),
                           manifest["obs_transform"])[:-1]
-    dist = np.r_[0.0, np.cumsum(np.hypot(np.diff(steps["pursuer_x"].astype(float)),
-                                         np.diff(steps["pursuer_y"].astype(float))))]
+    dist = cumulative_distance(steps["pursuer_x"].astype(float), steps["pursuer_y"].astype(float))
     p0 = float(models["start_now"].calibrated(np.r_[inputs[0], 0.0][None])[0])
     sup = manifest["supervisor_threshold"]
     supervisor = ("pursue" if sup is None or p0 >= sup else
@@ -95,7 +95,7 @@ def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay],
             aborted = aborted or (th is not None and p < th)
         w = acts[max(0, t + 1 - window): t + 1]
         com = volatility_curve(w, len(w), signed).commitment
-        out.append(Overlay(t, p, source, strategy, com, supervisor, aborted))
+        out.append(Overlay(t, p, source, strategy, com, supervisor, aborted, t in checks))
     return steps, out, outcome, game
 
 
@@ -104,7 +104,7 @@ def readout(game_id: int, root: Path = Path(".")) -> dict:
     _, ov, outcome, _ = overlays(game_id, root)
     first = ov[0]
     checks = [{"t": o.step, "p_capture": o.p_capture, "strategy": o.strategy, "abort": o.abort,
-               "commitment": o.commitment} for o in ov if o.p_source == f"at {o.step} s"]
+               "commitment": o.commitment} for o in ov if o.at_check]
     return {"game_id": int(game_id), "outcome": outcome, "steps": len(ov), "p_capture_before": first.p_capture,
             "supervisor": first.supervisor, "checks": checks, "aborted": bool(ov[-1].abort)}
 

@@ -32,7 +32,7 @@ from stages.params import (ClusterPursuitParams, GameParams, PredictPursuitParam
 from stages.predict import pursuit_figures
 from stages.predict.models import Predictor, make_model
 from stages.predict.pursuit_competency import (BinnedRate, ConstantClass, fit_calibrated, probability_scores,
-                                               reliability, tree_for)
+                                               reliability, score_auroc, tree_for)
 from stages.predict.pursuit_history import Played, PlaySettings, fit_tokeniser, play_and_record
 from stages.predict.supervisor import WaitOutcomes, abort_tradeoff, oracle, saved_at_loss, tradeoff
 from stages.schemas import GAMES_SCHEMA, STRATEGIES_SCHEMA
@@ -196,7 +196,7 @@ def main() -> None:
             "strategy_accuracy": float((in_game_models[f"strategy_{t}"].predict(test0.prefix[t][live_t])
                                         == strategy_test[live_t]).mean()) if live_t.any() else None,
             "strategy_majority_share": float(np.bincount(strategy_test[live_t]).max() / max(int(live_t.sum()), 1)),
-            "in_situ_commitment_auroc": rank_auroc(win_test[live_t], commit),
+            "in_situ_commitment_auroc": score_auroc(win_test[live_t], commit),
         }
         dist_at[:, j] = np.where(live_t, test0.prefix[t][:, -2], test0.games["distance"].to_numpy())
 
@@ -286,17 +286,6 @@ def strategy_model(X_fit, s_fit, names: list[str], params: PredictPursuitParams)
         return Predictor("constant", ConstantClass(classes[0]), list(names), classes)
     model = make_model("hgb", tree_for(s_fit, params.tree), None, params.seed).fit(X_fit, s_fit)
     return Predictor("hgb", model, list(names), [int(c) for c in model.classes_])
-
-
-def rank_auroc(win: np.ndarray, score: np.ndarray) -> float | None:
-    """AUROC of a score (higher = capture) for the outcomes; None with one class."""
-    ok = ~np.isnan(score)
-    w = np.asarray(win, bool)[ok]
-    if not len(w) or w.all() or not w.any():
-        return None
-    from sklearn.metrics import roc_auc_score
-
-    return float(roc_auc_score(w, score[ok]))
 
 
 def check_replay(test0: Played) -> None:

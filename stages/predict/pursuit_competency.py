@@ -99,14 +99,23 @@ def fit_calibrated(X_fit: np.ndarray, y_fit: np.ndarray, X_cal: np.ndarray, y_ca
     return pred
 
 
+def score_auroc(win, score) -> float | None:
+    """AUROC of any score (higher = capture) for the outcomes, NaN scores left out; None with one class."""
+    score = np.asarray(score, float)
+    ok = ~np.isnan(score)
+    w = np.asarray(win, bool)[ok]
+    if not len(w) or w.all() or not w.any():
+        return None
+    return float(roc_auc_score(w, score[ok]))
+
+
 def probability_scores(win, p, bins: int = 10) -> dict:
     """AUROC, Brier score and ECE of capture probabilities ``p`` for outcomes ``win``."""
     win = np.asarray(win, bool)
     p = np.clip(np.asarray(p, float), 0.0, 1.0)
     out = {"games": int(len(win)), "base_rate": float(win.mean()) if len(win) else None,
            "auroc": None, "brier": None, "ece": None}
-    if len(win) and 0 < win.sum() < len(win):
-        out["auroc"] = float(roc_auc_score(win, p))
+    out["auroc"] = score_auroc(win, p)
     if len(win):
         out["brier"] = float(brier_score_loss(win, p))
         out["ece"] = float(expected_calibration_error(win, p, bins))

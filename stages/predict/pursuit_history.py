@@ -87,7 +87,7 @@ def prefix_features(inputs: np.ndarray, distance_so_far: float, t: int) -> np.nd
     return np.r_[inputs[t], inputs[: t + 1].mean(axis=0), distance_so_far, float(t)]
 
 
-def _distance(px: np.ndarray, py: np.ndarray) -> np.ndarray:
+def cumulative_distance(px: np.ndarray, py: np.ndarray) -> np.ndarray:
     """Cumulative distance travelled after each row (rows: the states before each decision, then the end)."""
     return np.r_[0.0, np.cumsum(np.hypot(np.diff(px), np.diff(py)))]
 
@@ -131,7 +131,8 @@ def play_and_record(policy: Policy, scenarios: dict[str, np.ndarray], game: Game
             gid = int(ids[a])
             g = games.loc[gid]
             T = int(g["steps"])
-            dist = _distance(steps["pursuer_x"][a:b].astype(np.float64), steps["pursuer_y"][a:b].astype(np.float64))
+            dist = cumulative_distance(steps["pursuer_x"][a:b].astype(np.float64),
+                                       steps["pursuer_y"][a:b].astype(np.float64))
             inputs = inputs_all[a:b - 1]                    # the decisions (the last row is the end state)
             started = T > wait
             rows.append({"game_id": gid, "seed": int(g["seed"]), "wait": wait, "outcome": g["outcome"], "steps": T,

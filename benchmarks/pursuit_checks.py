@@ -1,0 +1,78 @@
+"""Checks behind figures quoted in the README and the notes that no stage writes. Prints figures.
+
+    python -m benchmarks.pursuit_checks nees   # the track's NEES: earlier vs consistent R, and what drives the rest
+    python -m benchmarks.pursuit_checks hold   # test games captured while a pursuer only holds (brakes, waits)
+
+``nees`` plays 1,000 train scenarios with intercept guidance under the earlier filter (R at the
+measured range, initial velocity σ 8 m/s) and the current one, then 2,000 seeded scenarios with a
+coasting pursuer under diagnostic variants (no self-position noise; a more elongated R).
+``hold`` needs the trained full DDPG (``dvc repro train_pursuit``).
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+
+import numpy as np
+
+from stages import artifacts
+from stages.params import BaselineParams, GameParams, PursuitScenarioParams, load_params
+from stages.simulate.baselines import make_baselines
+from stages.simulate.consistency import coast, track_consistency
+from stages.simulate.scenarios import SCENARIO_SCHEMA, make_scenario_sets
+
+
+def _scenarios(name: str, n: int) -> dict:
+    return {k: np.asarray(v)[:n] for k, v in artifacts.read(name, SCENARIO_SCHEMA).to_pydict().items()}
+
+
+def _row(label: str, res: dict) -> None:
+    steps = " ".join(f"{k} s: {v['mean_nees']:.3f}{'' if v['inside'] else '*'}" for k, v in res["steps"].items())
+    print(f"{label:52s} mean {res['mean_nees']:.3f} | {steps}  (* outside the 95 % band)")
+
+
+def nees(_: argparse.Namespace) -> None:
+    game = load_params(GameParams, "simulate.pursuit.game")
+    earlier = dataclasses.replace(game, measurement_covariance_at="measured", track_velocity_sigma=8.0)
+    train = _scenarios("simulate/pursuit_train", 1000)
+    for label, g in (("intercept, earlier filter (1,000 train scenarios)", earlier),
+                     ("intercept, consistent filter (1,000 train scenarios)", game)):
+        law = make_baselines(BaselineParams(policies=("intercept",)), g)[0]
+        _row(label, track_consistency(lambda s: law.act(s.observe("full")), train, g, steps=(20, 50, 100, 200)))
+    for label, change in (("coast, consistent filter", {}), ("coast, no pursuer self-position noise", {"pursuer_pos_sigma": 0.0}),
+                          ("coast, bearing σ 0.3° (elongated R)", {"azimuth_noise_deg": 0.3}),
+                          ("coast, range σ 5 m (elongated R)", {"range_noise": 5.0})):
+        g = dataclasses.replace(game, **change)
+        sc = make_scenario_sets(PursuitScenarioParams(seed=11, n_train=2, n_test=2000, game=g))["test"]
+        _row(label + " (2,000 games)", track_consistency(coast, sc, g, steps=(20, 50, 100, 200)))
+
+
+def hold(args: argparse.Namespace) -> None:
+    from stages.predict.pursuit_history import Held
+    from stages.simulate.play import play_games
+    from stages.train.ddpg import load_policy
+
+    game = load_params(GameParams, "simulate.pursuit.game")
+    test = _scenarios("simulate/pursuit_test", 10**9)
+    policy = load_policy(artifacts.DATA_DIR / "train" / "pursuit_full.zip", "ddpg_full", "full")
+    held = play_games(Held(policy, args.seconds, game), test, game, record_steps=False, batch_size=5000).games
+    pursued = play_games(policy, test, game, record_steps=False, batch_size=5000).games
+    during = (held["outcome"] == "win") & (held["steps"] <= args.seconds)
+    print(f"{int(during.sum())} of {len(test['seed'])} test games end in a capture during a {args.seconds}-s hold; "
+          f"{int((during & (pursued['outcome'] == 'win')).sum())} of them are among the "
+          f"{int((pursued['outcome'] == 'win').sum())} captures of pursuing at once")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("nees").set_defaults(func=nees)
+    h = sub.add_parser("hold")
+    h.add_argument("--seconds", type=int, default=120)
+    h.set_defaults(func=hold)
+    args = ap.parse_args()
+    args.func(args)
+
+
+if __name__ == "__main__":
+    main()
