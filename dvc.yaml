@@ -144,6 +144,9 @@ stages:
       - data/simulate/obstacle_frames.parquet
       - data/train/obstacle_classifier.pt
       - stages/record/obstacles.py
+      - stages/record/obstacle_inference.py
+      - stages/record/obstacle_accuracy.py
+      - stages/record/recording.py
       - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/frames.py
@@ -182,7 +185,6 @@ stages:
       - stages/encode/figures.py
       - stages/encode/npz.py
       - stages/record/recording.py
-      - stages/record/obstacles.py
       - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/frames.py
@@ -219,7 +221,6 @@ stages:
       - stages/cluster/figures.py
       - stages/encode/bank.py
       - stages/record/recording.py
-      - stages/record/obstacles.py
       - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/camera.py
@@ -270,7 +271,6 @@ stages:
       - stages/encode/bank.py
       - stages/encode/interpreter.py
       - stages/record/recording.py
-      - stages/record/obstacles.py
       - stages/hooks.py
       - stages/train/classifier.py
       - stages/simulate/camera.py

@@ -90,6 +90,12 @@ def activation_schema(name: str, dim: int) -> Schema:
     ]))
 
 
+# The DDPG actor's hooked activations: 400 + 300 post-ReLU, 2 post-tanh (Figure 15). record_pursuit
+# writes this table and cluster_pursuit reads it; the policy module takes its width from here.
+POLICY_ACTIVATION_DIM = 702
+PURSUIT_ACTIVATIONS_SCHEMA = activation_schema("pursuit_activations", POLICY_ACTIVATION_DIM)
+
+
 # The cluster stage's pursuit tables (v2: the inputs' embedding, input_x/y; the length-normalised
 # commitment and the game's steps).
 STRATEGIES_SCHEMA = Schema("pursuit_strategies", 2, pa.schema([

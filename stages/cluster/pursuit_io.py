@@ -20,7 +20,7 @@ from stages.cluster import pursuit_figures
 from stages.cluster.commitment import commitments
 from stages.cluster.pursuit_analysis import ProbeRows
 from stages.params import ClusterPursuitParams, GameParams
-from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA, activation_schema, run_bounds
+from stages.schemas import GAMES_SCHEMA, PURSUIT_ACTIVATIONS_SCHEMA, STEPS_SCHEMA, run_bounds
 from stages.simulate.dynamics import max_turn
 from stages.simulate.games import OBSERVATION_COLUMNS, observation_from_steps
 from stages.train.pursuit_policy import actor_inputs
@@ -28,9 +28,7 @@ from stages.train.pursuit_policy import actor_inputs
 log = logging.getLogger(__name__)
 TRACK_COLUMNS = ["game_id", "step", "pursuer_x", "pursuer_y", "pursuer_vx", "pursuer_vy", "target_vx", "target_vy",
                  "accel", "dphi"]
-# record_pursuit's schema (stages.record.pursuit.ACTIVATIONS_SCHEMA), rebuilt here so this stage does not
-# import the record stage; a unit test checks the two agree.
-ACTIVATIONS_SCHEMA = activation_schema("pursuit_activations", 702)
+ACTIVATIONS_SCHEMA = PURSUIT_ACTIVATIONS_SCHEMA
 
 def iter_activations(path: Path, batch_games: int = 64) -> Iterator[tuple[int, np.ndarray]]:
     """(game_id, steps × 702 float16 matrix) per game, a few row groups (= games) at a time."""

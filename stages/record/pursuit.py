@@ -24,7 +24,7 @@ from stages.params import GameParams, RecordPursuitParams, load_params, to_dict
 from stages.record.activations import recording, write_by_game
 from stages.record.results import (bin_edges, binned_captures, capture_metrics, cumulative, ddpg_comparisons,
                                    plot_binned, plot_heatmap, plot_trajectories, plot_variants_by_distance)
-from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA, activation_schema, steps_table
+from stages.schemas import GAMES_SCHEMA, PURSUIT_ACTIVATIONS_SCHEMA, STEPS_SCHEMA, steps_table
 from stages.train.ddpg import VARIANT_OBS, load_policy
 from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
 from stages.simulate.baselines import make_baselines
@@ -36,7 +36,7 @@ log = logging.getLogger(__name__)
 PLOTS = artifacts.PLOTS_DIR / "record_pursuit"
 DDPG_FULL = "ddpg_full"
 DDPG_ABLATIONS = ("ddpg_no_covariance", "ddpg_no_uncertainty")
-ACTIVATIONS_SCHEMA = activation_schema("pursuit_activations", ACTIVATION_DIM)
+ACTIVATIONS_SCHEMA = PURSUIT_ACTIVATIONS_SCHEMA
 FIGURES = {"target_speed": "Figures 5–6", "initial_distance": "Figures 7–8", "initial_angle": "Figures 9–10"}
 
 

@@ -1,7 +1,8 @@
-"""Reading record_obstacles' recording back: per-frame metadata and the penultimate activations.
+"""The obstacle recording: its schema, and reading it back.
 
-One reader for every stage downstream of the classifier (encode, cluster, predict), so the
-float16 → float32 widening and the schema check live in one place.
+record_obstacles writes it; every stage downstream of the classifier (encode, cluster, predict)
+reads it through :func:`read_obstacle_recording`, so the float16 → float32 widening and the
+schema check live in one place. This module imports no torch and no simulator code.
 """
 from __future__ import annotations
 
@@ -11,7 +12,25 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from stages import artifacts
-from stages.record.obstacles import ACTIVATIONS, activation_schema
+from stages.simulate.frames import FRAMES_SCHEMA
+
+ACTIVATIONS = "record/obstacle_activations"
+# the frames table's columns that travel with each recorded frame
+META = ["frame_id", "world", "path", "step", "property", "fault", "fault_mode", "blocked", "obstacle_kind"]
+
+
+def activation_schema(width: int, dtype: str) -> artifacts.Schema:
+    """Schema of the recorded behaviours: one fixed-size list of ``width`` activations per frame."""
+    value = pa.float16() if dtype == "float16" else pa.float32()
+    fields = [f for f in FRAMES_SCHEMA.arrow if f.name in META]
+    return artifacts.Schema("obstacle_activations", 2, pa.schema([
+        *fields,
+        pa.field("split", pa.string(), nullable=False),  # fit / val (held-out train paths) / test / fault
+        pa.field("p_blocked", pa.float32(), nullable=False),
+        pa.field("predicted_blocked", pa.bool_(), nullable=False),
+        pa.field("correct", pa.bool_(), nullable=False),
+        pa.field("activations", pa.list_(value, width), nullable=False),
+    ]))
 
 
 def fixed_list_matrix(table: pa.Table, column: str = "topics") -> np.ndarray:

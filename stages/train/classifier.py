@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
@@ -24,7 +25,7 @@ from stages.params import ObstacleTrainParams
 log = logging.getLogger(__name__)
 
 CLASSES = ("free", "blocked")
-PENULTIMATE = "classifier.5"       # ReLU after FC2: the 4096 behaviour units
+PENULTIMATE = "classifier.relu7"    # ReLU after fc7: the 4096 behaviour units
 MEAN = (0.5, 0.5, 0.5)
 STD = (0.25, 0.25, 0.25)
 
@@ -40,23 +41,24 @@ class ObstacleNet(nn.Module):
                        "hidden": int(hidden), "dropout": float(dropout), "n_classes": int(n_classes)}
         self.register_buffer("mean", torch.tensor(MEAN).view(1, 3, 1, 1))
         self.register_buffer("std", torch.tensor(STD).view(1, 3, 1, 1))
-        self.features = nn.Sequential(
-            nn.Conv2d(3, c1, kernel_size=11, stride=4, padding=2), nn.ReLU(),
-            nn.MaxPool2d(kernel_size=3, stride=2),
-            nn.Conv2d(c1, c2, kernel_size=5, padding=2), nn.ReLU(),
-            nn.MaxPool2d(kernel_size=3, stride=2),
-            nn.Conv2d(c2, c3, kernel_size=3, padding=1), nn.ReLU(),
-            nn.Conv2d(c3, c4, kernel_size=3, padding=1), nn.ReLU(),
-            nn.Conv2d(c4, c5, kernel_size=3, padding=1), nn.ReLU(),
-            nn.MaxPool2d(kernel_size=3, stride=2),
-        )
+        # AlexNet's layer names (conv1-5, fc6-8), so hooks and checkpoints say which layer they mean
+        self.features = nn.Sequential(OrderedDict([
+            ("conv1", nn.Conv2d(3, c1, kernel_size=11, stride=4, padding=2)), ("relu1", nn.ReLU()),
+            ("pool1", nn.MaxPool2d(kernel_size=3, stride=2)),
+            ("conv2", nn.Conv2d(c1, c2, kernel_size=5, padding=2)), ("relu2", nn.ReLU()),
+            ("pool2", nn.MaxPool2d(kernel_size=3, stride=2)),
+            ("conv3", nn.Conv2d(c2, c3, kernel_size=3, padding=1)), ("relu3", nn.ReLU()),
+            ("conv4", nn.Conv2d(c3, c4, kernel_size=3, padding=1)), ("relu4", nn.ReLU()),
+            ("conv5", nn.Conv2d(c4, c5, kernel_size=3, padding=1)), ("relu5", nn.ReLU()),
+            ("pool5", nn.MaxPool2d(kernel_size=3, stride=2)),
+        ]))
         with torch.no_grad():
             n_flat = self.features(torch.zeros(1, 3, image_size, image_size)).numel()
-        self.classifier = nn.Sequential(
-            nn.Dropout(dropout), nn.Linear(n_flat, hidden), nn.ReLU(),
-            nn.Dropout(dropout), nn.Linear(hidden, hidden), nn.ReLU(),
-            nn.Linear(hidden, n_classes),
-        )
+        self.classifier = nn.Sequential(OrderedDict([
+            ("drop6", nn.Dropout(dropout)), ("fc6", nn.Linear(n_flat, hidden)), ("relu6", nn.ReLU()),
+            ("drop7", nn.Dropout(dropout)), ("fc7", nn.Linear(hidden, hidden)), ("relu7", nn.ReLU()),
+            ("fc8", nn.Linear(hidden, n_classes)),
+        ]))
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Logits (N, 2) of (free, blocked)."""
@@ -84,6 +86,10 @@ def load_model(path: Path) -> ObstacleNet:
     cfg = blob["config"]
     model = ObstacleNet(cfg["image_size"], tuple(cfg["channels"]), cfg["hidden"], cfg["dropout"],
                         cfg["n_classes"])
+    expected, saved = set(model.state_dict()), set(blob["state_dict"])
+    if expected != saved:
+        raise ValueError(f"{path}: the checkpoint's layers {sorted(saved - expected)[:3]} are not this network's "
+                         f"{sorted(expected - saved)[:3]} (saved by an older ObstacleNet?): rerun train_obstacles")
     model.load_state_dict(blob["state_dict"])
     return model.eval()
 

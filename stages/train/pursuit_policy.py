@@ -22,11 +22,11 @@ from stable_baselines3.td3.policies import Actor, TD3Policy
 from stable_baselines3.common.policies import ContinuousCritic
 from torch import nn
 
+from stages.schemas import POLICY_ACTIVATION_DIM as ACTIVATION_DIM
 from stages.simulate.games import OBS_LAYOUT
 
-# Hooked layers of the actor: 400 + 300 post-ReLU, 2 post-tanh = 702 activations (Figure 15).
+# Hooked layers of the actor: 400 + 300 post-ReLU, 2 post-tanh = ACTIVATION_DIM activations (Figure 15).
 ACTIVATION_LAYERS = ("mu.relu1", "mu.relu2", "mu.tanh")
-ACTIVATION_DIM = 702
 
 # Physical scales for the network's inputs (m, m/s, m²).
 POS_SCALE, SPEED_SCALE, RANGE_SCALE = 1200.0, 8.0, 1000.0

@@ -221,7 +221,7 @@ def check_cluster_and_predict_artifacts(root: Path, k_topics: int, width: int) -
 
     model = CompetencyModel.load(root / "data/predict/obstacle_models/competency.json")
     fam = read_table(root / "data/encode/obstacle_familiarity.parquet", FAMILIARITY_SCHEMA).to_pandas()
-    from stages.record.obstacles import activation_schema
+    from stages.record.recording import activation_schema
     import pyarrow.parquet as pq
 
     rec_path = root / "data/record/obstacle_activations.parquet"

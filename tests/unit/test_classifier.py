@@ -82,3 +82,21 @@ def test_split_keeps_faults_out_and_holds_out_whole_paths():
     assert not (split.fit & split.val).any()
     assert set(frames.path[split.fit]).isdisjoint(frames.path[split.val])
     assert (frames.world[split.test] == "test").all() and split.test.sum() == 5
+
+
+def test_layers_have_alexnet_names_and_an_unnamed_checkpoint_is_refused(tmp_path):
+    model = build_model(64, SMALL)
+    names = [n for n, _ in model.named_children()]
+    assert names == ["features", "classifier"]
+    assert [n for n, _ in model.classifier.named_children()] == ["drop6", "fc6", "relu6", "drop7", "fc7",
+                                                                 "relu7", "fc8"]
+    assert model.get_submodule(PENULTIMATE) is model.classifier.relu7
+    # a checkpoint keyed by the layers' positions (classifier.1, ...) names the fix instead of a KeyError
+    path = save_model(model, tmp_path / "m.pt")
+    blob = torch.load(path, weights_only=True)
+    positional = torch.nn.Sequential(*model.classifier.children()).state_dict()
+    blob["state_dict"] = {**{k: v for k, v in blob["state_dict"].items() if not k.startswith("classifier.")},
+                          **{f"classifier.{k}": v for k, v in positional.items()}}
+    torch.save(blob, path)
+    with pytest.raises(ValueError, match="rerun train_obstacles"):
+        load_model(path)

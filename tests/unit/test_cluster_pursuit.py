@@ -17,12 +17,6 @@ from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
 from stages.params import ClusterPursuitParams, EmbeddingParams, KChoiceParams
 
 
-def test_activation_schema_matches_the_record_stage():
-    from stages.record.pursuit import ACTIVATIONS_SCHEMA as RECORDED
-
-    assert ACTIVATIONS_SCHEMA == RECORDED
-
-
 def synthetic(n=40, dim=702, seed=0):
     """Games of two planted kinds (kind 0 wins with straight tracks, kind 1 loses and wanders)."""
     rng = np.random.default_rng(seed)

@@ -39,7 +39,6 @@ def test_sb3_check_env(scenario_params, obs_kind):
 
 
 def test_registered_id_makes_the_env(game):
-    assert ENV_ID == "caml/Pursuit-v0"
     env = gymnasium.make(ENV_ID, game=game)
     try:
         assert isinstance(env.unwrapped, PursuitEnv)

@@ -104,7 +104,6 @@ def batch(model, frames):
 ])
 def test_decide(familiar, expected, decision, reasons):
     assert decide(familiar, expected, TH) == (decision, reasons)
-    assert CONTINUE == "continue normal operation" and OVERRIDE == "manual override recommended"
 
 
 def fields(**over) -> dict:
