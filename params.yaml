@@ -26,6 +26,8 @@ simulate:
       pursuer_vel_sigma: 0.1
       track_velocity_sigma: 3.27   # the scenarios' own spread per axis: U(0, 8) m/s at a uniform heading, 8/√6
       measurement_covariance_at: predicted
+      line_of_sight_from: propagated   # not this step's self-estimate, whose error is also in z
+      unbiased_conversion: true
       reward: seed
       shaping_gamma: 0.99
       capture_bonus: 1500.0

@@ -3,9 +3,11 @@
     python -m benchmarks.pursuit_checks nees   # the track's NEES: earlier vs consistent R, and what drives the rest
     python -m benchmarks.pursuit_checks hold   # test games captured while a pursuer only holds (brakes, waits)
 
-``nees`` plays 1,000 train scenarios with intercept guidance under the earlier filter (R at the
-measured range, initial velocity σ 8 m/s) and the current one, then 2,000 seeded scenarios with a
-coasting pursuer under diagnostic variants (no self-position noise; a more elongated R).
+``nees`` plays 1,000 train scenarios with intercept guidance under the earliest filter (R at the
+measured range, initial velocity σ 8 m/s), the previous one (R at the prediction, oriented from
+this step's self-estimate, biased conversion) and the current one, then 20,000 seeded scenarios
+with a coasting pursuer (play that cannot select games by their estimate error) with each of the
+current filter's two last fixes removed alone.
 ``hold`` needs the trained full DDPG (``dvc repro train_pursuit``).
 """
 from __future__ import annotations
@@ -33,18 +35,21 @@ def _row(label: str, res: dict) -> None:
 
 def nees(_: argparse.Namespace) -> None:
     game = load_params(GameParams, "simulate.pursuit.game")
-    earlier = dataclasses.replace(game, measurement_covariance_at="measured", track_velocity_sigma=8.0)
+    earliest = dataclasses.replace(game, measurement_covariance_at="measured", track_velocity_sigma=8.0)
+    previous = dataclasses.replace(game, line_of_sight_from="current", unbiased_conversion=False)
     train = _scenarios("simulate/pursuit_train", 1000)
-    for label, g in (("intercept, earlier filter (1,000 train scenarios)", earlier),
-                     ("intercept, consistent filter (1,000 train scenarios)", game)):
+    for label, g in (("intercept, earliest filter (1,000 train scenarios)", earliest),
+                     ("intercept, previous filter", previous), ("intercept, consistent filter", game)):
         law = make_baselines(BaselineParams(policies=("intercept",)), g)[0]
         _row(label, track_consistency(lambda s: law.act(s.observe("full")), train, g, steps=(20, 50, 100, 200)))
-    for label, change in (("coast, consistent filter", {}), ("coast, no pursuer self-position noise", {"pursuer_pos_sigma": 0.0}),
-                          ("coast, bearing σ 0.3° (elongated R)", {"azimuth_noise_deg": 0.3}),
-                          ("coast, range σ 5 m (elongated R)", {"range_noise": 5.0})):
+    sc = make_scenario_sets(PursuitScenarioParams(seed=11, n_train=2, n_test=20_000, game=game))["test"]
+    for label, change in (("coast, consistent filter (20,000 games)", {}),
+                          ("coast, line of sight from this step's estimate", {"line_of_sight_from": "current"}),
+                          ("coast, biased conversion", {"unbiased_conversion": False}),
+                          ("coast, both (the previous filter)", {"line_of_sight_from": "current",
+                                                                 "unbiased_conversion": False})):
         g = dataclasses.replace(game, **change)
-        sc = make_scenario_sets(PursuitScenarioParams(seed=11, n_train=2, n_test=2000, game=g))["test"]
-        _row(label + " (2,000 games)", track_consistency(coast, sc, g, steps=(20, 50, 100, 200)))
+        _row(label, track_consistency(coast, sc, g, steps=(20, 50, 100, 200, 300)))
 
 
 def hold(args: argparse.Namespace) -> None:

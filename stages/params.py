@@ -214,6 +214,15 @@ class GameParams:
         doc="where the converted measurement's R is evaluated: at the filter's predicted position "
             "(consistent: mean NEES ≈ 4) or at the noisy measured range and bearing (the earlier form, "
             "overconfident: mean NEES ≈ 5)")
+    line_of_sight_from: str = spec(
+        "propagated", choices=("propagated", "current"),
+        doc="with measurement_covariance_at: predicted, where R's line of sight to the prediction starts: "
+            "the pursuer's previous self-estimate advanced one step (independent of this step's "
+            "self-position noise, which is also in z) or this step's estimate (correlated with z's "
+            "error: biases the track along the line of sight)")
+    unbiased_conversion: bool = spec(
+        True, doc="with measurement_covariance_at: predicted, scale the converted range by exp(σθ²/2) so "
+                  "the converted position is unbiased (E[cos ε] = exp(−σθ²/2); Mo et al. 1998)")
     reward: str = spec("seed", choices=("seed", "closing", "potential"),
                        doc="seed: −distance per step (Eq. 8); closing: distance closed per step (not "
                            "policy-preserving); potential: exact potential-based shaping, Φ = −distance, "

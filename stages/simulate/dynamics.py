@@ -123,9 +123,15 @@ def pursuer_estimate(p: np.ndarray, v: np.ndarray, noise: np.ndarray, game: Game
     return np.concatenate([p, v], axis=-1) + noise[:, NOISE_PURSUER] * sigma
 
 
+def propagate_pursuer_estimate(est: np.ndarray, game: GameParams) -> np.ndarray:
+    """The pursuer's self-estimate (x, y, vx, vy) advanced one step at its estimated velocity: where
+    it expects to be, known before this step's self-position noise is drawn."""
+    return est[:, :2] + game.dt * est[:, 2:]
+
+
 def convert_measurement(r: np.ndarray, b: np.ndarray, pursuer_pos_est: np.ndarray, game: GameParams,
                         predicted: np.ndarray | None = None, predicted_cov: np.ndarray | None = None,
-                        ) -> tuple[np.ndarray, np.ndarray]:
+                        line_of_sight_origin: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Range/bearing → Cartesian target position z with covariance R.
 
     R is diag(σr², σ⊥²) rotated to the line of sight at angle β, so the uncertainty ellipse follows
@@ -135,13 +141,20 @@ def convert_measurement(r: np.ndarray, b: np.ndarray, pursuer_pos_est: np.ndarra
     ``game.measurement_covariance_at`` picks how:
 
     * ``predicted`` (default, consistent): ρ and β are the range and bearing of the filter's
-      ``predicted`` target position from the pursuer's estimate, so R does not depend on this
-      step's noise (a short noisy range no longer shrinks the cross-range variance). σ⊥² =
-      ρ²σθ² + σr²(σθ² + σ_turn²): the second-order terms that matter at short range, the range
-      error times the bearing error and times the angle σ_turn by which the line of sight from the
-      estimates differs from the true one (pursuer position σ and the prediction's cross-range
-      σ from ``predicted_cov``, over ρ; capped at 1 rad). z keeps the signed range (no clip at 0,
-      which biases short ranges). Without a prediction (the first measurement) ρ = |r|, β = b.
+      ``predicted`` target position from ``line_of_sight_origin`` (default: this step's pursuer
+      estimate), so R does not depend on this step's noise (a short noisy range no longer shrinks
+      the cross-range variance). The game passes the previous self-estimate advanced one step
+      (``game.line_of_sight_from: propagated``): this step's estimate carries the same
+      self-position error as z, and an R oriented by it is correlated with z's error, which
+      biases the track along the line of sight (mean NEES 4.24 → 4.01 on 20,000 coasting games,
+      ``python -m benchmarks.pursuit_checks nees``). σ⊥² = ρ²σθ² + σr²(σθ² + σ_turn²): the
+      second-order terms that matter at short range, the range error times the bearing error and
+      times the angle σ_turn by which the line of sight from the estimates differs from the true
+      one (the origin's position σ and the prediction's cross-range σ from ``predicted_cov``,
+      over ρ; capped at 1 rad). z keeps the signed range (no clip at 0, which biases short
+      ranges) scaled by exp(σθ²/2) when ``game.unbiased_conversion`` (E[r·cos ε] = ρ·exp(−σθ²/2)
+      otherwise: a bias along the line of sight that a filter with ~0 process noise accumulates).
+      Without a prediction (the first measurement) ρ = |r|, β = b.
     * ``measured`` (the earlier form, overconfident): ρ = max(r, 0), β = b, σ⊥² = ρ²σθ², and z at
       the clipped range.
     """
@@ -151,11 +164,14 @@ def convert_measurement(r: np.ndarray, b: np.ndarray, pursuer_pos_est: np.ndarra
         z = pursuer_pos_est + r_pos[:, None] * np.stack([c, s], axis=-1)
         rho, cb, sb = r_pos, c, s
     else:
-        z = pursuer_pos_est + r[:, None] * np.stack([c, s], axis=-1)
+        sigma_b = np.deg2rad(game.azimuth_noise_deg)
+        scale = np.exp(0.5 * sigma_b**2) if game.unbiased_conversion else 1.0
+        z = pursuer_pos_est + (scale * r)[:, None] * np.stack([c, s], axis=-1)
+        origin = pursuer_pos_est if line_of_sight_origin is None else line_of_sight_origin
         if predicted is None:
             rho, cb, sb = np.abs(r), c, s
         else:
-            rel = predicted - pursuer_pos_est
+            rel = predicted - origin
             rho = np.hypot(rel[:, 0], rel[:, 1])
             beta = np.arctan2(rel[:, 1], rel[:, 0])
             cb, sb = np.cos(beta), np.sin(beta)
@@ -166,6 +182,8 @@ def convert_measurement(r: np.ndarray, b: np.ndarray, pursuer_pos_est: np.ndarra
         # and times the angle by which the pursuer's own position error turns the line of sight
         # (the filter only knows the line of sight from its estimated position).
         across = game.pursuer_pos_sigma**2
+        if line_of_sight_origin is not None:    # advanced one step at a velocity known to σv
+            across = across + (game.dt * game.pursuer_vel_sigma) ** 2
         if predicted_cov is not None:   # the prediction's own cross-range error turns it too
             across = across + (sb * sb * predicted_cov[:, 0, 0] + cb * cb * predicted_cov[:, 1, 1]
                                - 2 * sb * cb * predicted_cov[:, 0, 1])

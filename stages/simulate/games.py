@@ -183,10 +183,14 @@ class PursuitGames:
                  predicted_cov: np.ndarray | None = None) -> None:
         """Measure the games in slots ``m`` with their noise ``rows`` for the current step;
         ``predicted`` is the filter's predicted target position (none at the first measurement)."""
+        origin = None
+        if predicted is not None and self.game.line_of_sight_from == "propagated":
+            origin = dyn.propagate_pursuer_estimate(self.pursuer_est[m], self.game)   # before this step's noise
         self.pursuer_est[m] = dyn.pursuer_estimate(self.p[m], dyn.velocity(self.h[m], self.s[m]), rows, self.game)
         self.range[m], self.bearing[m] = dyn.measure(self.p[m], self.q[m, :2], rows, self.game)
         self.z[m], self.R[m] = dyn.convert_measurement(self.range[m], self.bearing[m],
-                                                       self.pursuer_est[m, :2], self.game, predicted, predicted_cov)
+                                                       self.pursuer_est[m, :2], self.game, predicted, predicted_cov,
+                                                       origin)
 
     def step(self, actions: np.ndarray) -> np.ndarray:
         """Advance the live games with ``actions`` (n_live, 2), in slot order.

@@ -255,12 +255,13 @@ def test_converted_measurement_is_the_polar_point_from_the_pursuer_estimate():
     r, b = np.array([300.0, 1000.0]), np.array([0.4, -2.0])
     est = np.array([[5.0, -5.0], [100.0, 200.0]])
     z, R = dyn.convert_measurement(r, b, est, game)
-    np.testing.assert_allclose(z, est + r[:, None] * np.stack([np.cos(b), np.sin(b)], -1))
+    scale = np.exp(0.5 * np.deg2rad(3.0) ** 2)            # the unbiased conversion's range factor
+    np.testing.assert_allclose(z, est + scale * r[:, None] * np.stack([np.cos(b), np.sin(b)], -1))
     np.testing.assert_allclose(R, R.transpose(0, 2, 1))
     assert np.all(np.linalg.eigvalsh(R) > 0)
     # the earlier form: trace = σr² + (r σθ)² + 2 σ_pursuer²
     z_m, R_m = dyn.convert_measurement(r, b, est, replace(game, measurement_covariance_at="measured"))
-    np.testing.assert_allclose(z_m, z)
+    np.testing.assert_allclose(z_m, est + r[:, None] * np.stack([np.cos(b), np.sin(b)], -1))
     np.testing.assert_allclose(np.trace(R_m, axis1=1, axis2=2), 50.0**2 + (r * np.deg2rad(3.0)) ** 2 + 2 * 10.0**2)
     # the default adds the second-order cross-range terms σr²(σθ² + σ_pursuer²/ρ²), ρ = |r| unpredicted
     s_t = np.deg2rad(3.0)
@@ -273,10 +274,28 @@ def test_converted_measurement_keeps_a_negative_range_and_uses_the_predicted_geo
     b = np.array([0.3])
     z, R = dyn.convert_measurement(np.array([-20.0]), b, np.zeros((1, 2)), game,
                                    predicted=np.array([[0.0, 400.0]]))
-    np.testing.assert_allclose(z[0], -20.0 * np.array([np.cos(0.3), np.sin(0.3)]))   # no clip at 0
+    scale = np.exp(0.5 * np.deg2rad(3.0) ** 2)
+    np.testing.assert_allclose(z[0], -20.0 * scale * np.array([np.cos(0.3), np.sin(0.3)]))   # no clip at 0
     # R is laid along the predicted line of sight (+y) at the predicted range 400 m, not the measured one
     across = (400.0 * np.deg2rad(3.0)) ** 2 + 50.0**2 * (np.deg2rad(3.0) ** 2 + 10.0**2 / 400.0**2) + 10.0**2
     np.testing.assert_allclose(R[0], np.diag([across, 50.0**2 + 10.0**2]), atol=1e-9)
     z_m, _ = dyn.convert_measurement(np.array([-20.0]), b, np.zeros((1, 2)),
                                      replace(game, measurement_covariance_at="measured"))
     np.testing.assert_allclose(z_m[0], 0.0)                                             # the earlier clip
+
+
+def test_unbiased_conversion_removes_the_bias_along_the_line_of_sight():
+    """E[r·(cos b, sin b)] = ρ·exp(−σθ²/2)·(cos β, sin β): the plain conversion falls short along the
+    line of sight by ρσθ²/2 (1.4 m at 1 km for σθ = 3°); scaled by exp(σθ²/2) it does not."""
+    game = GameParams()
+    n, target = 400_000, np.array([0.0, 1000.0])
+    noise = np.random.default_rng(0).standard_normal((n, dyn.NOISE_COLUMNS))
+    p = np.zeros((n, 2))
+    r, b = dyn.measure(p, np.broadcast_to(target, (n, 2)), noise, game)
+    predicted = np.broadcast_to(target, (n, 2))
+    se = 50.0 / np.sqrt(n)                                  # σr/√n: the mean's standard error along the line of sight
+    for unbiased, expected_shortfall in ((True, 0.0), (False, 1000.0 * np.deg2rad(3.0) ** 2 / 2)):
+        z, _ = dyn.convert_measurement(r, b, p, replace(game, unbiased_conversion=unbiased), predicted)
+        shortfall = target[1] - z[:, 1].mean()
+        assert abs(shortfall - expected_shortfall) < 4 * se, (unbiased, shortfall)
+    assert 1000.0 * np.deg2rad(3.0) ** 2 / 2 > 10 * se     # the test can tell the two apart

@@ -154,7 +154,7 @@ def nees_scenarios():
     from stages.simulate.scenarios import make_scenario_sets
 
     game = _consistent_game()
-    return make_scenario_sets(PursuitScenarioParams(seed=11, n_train=2, n_test=1000, game=game))["test"]
+    return make_scenario_sets(PursuitScenarioParams(seed=11, n_train=2, n_test=4000, game=game))["test"]
 
 
 def _consistent_game() -> GameParams:
@@ -167,16 +167,20 @@ def test_nees_is_the_mahalanobis_norm():
 
 
 def test_track_is_consistent_within_the_chi2_band(nees_scenarios):
-    """1,000 games played without looking at the estimate (no selection by its error): the mean NEES
-    at each checked step up to 50 s lies in the χ²(4M)/M 95 % band; later it stays within 6 % of 4
-    (a residual overconfidence of the converted measurement, ~4.1–4.2 at 100–300 s)."""
-    res = track_consistency(coast, nees_scenarios, _consistent_game(), steps=(5, 10, 20, 50, 100))
+    """4,000 games played without looking at the estimate (no selection by its error): the mean NEES
+    at every checked step, out to 200 s, lies in the χ²(4M)/M 95 % band."""
+    res = track_consistency(coast, nees_scenarios, _consistent_game(), steps=(5, 10, 20, 50, 100, 200))
+    assert len(res["steps"]) == 6
     for k, row in res["steps"].items():
-        assert row["games"] > 800
-        if int(k) <= 50:
-            assert row["inside"], f"step {k}: mean NEES {row['mean_nees']:.3f} outside [{row['band_low']:.3f}, {row['band_high']:.3f}]"
-        else:
-            assert 3.8 < row["mean_nees"] < 4.25, f"step {k}: mean NEES {row['mean_nees']:.3f}"
+        assert row["games"] > 2000
+        assert row["inside"], f"step {k}: mean NEES {row['mean_nees']:.3f} outside [{row['band_low']:.3f}, {row['band_high']:.3f}]"
+
+
+def test_line_of_sight_from_this_steps_self_estimate_biases_the_track(nees_scenarios):
+    """R oriented from this step's self-estimate, whose error is also in z: the late NEES leaves the band."""
+    game = dataclasses.replace(_consistent_game(), line_of_sight_from="current")
+    for row in track_consistency(coast, nees_scenarios, game, steps=(200, 300))["steps"].values():
+        assert row["mean_nees"] > row["band_high"], f"{row['mean_nees']:.3f} ≤ {row['band_high']:.3f}"
 
 
 def test_measured_range_covariance_is_overconfident(nees_scenarios):
