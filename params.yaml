@@ -128,6 +128,9 @@ train:
     loss_penalty: 0.0
     noise: gaussian
     noise_sigma: 0.2
+    noise_sigma_final_share: 1.0   # constant noise (0.25: the decay lever, plots/train_pursuit/levers.csv)
+    curriculum_steps: 0            # no curriculum on target speed (60000: the curriculum lever)
+    curriculum_start_speed: 2.0
     n_envs: 4
     train_freq: 1
     gradient_steps: 1

@@ -2,11 +2,12 @@
 exactly one train.pursuit value from params.yaml, scored on the selection set (train-stream
 scenarios that neither train nor pick the checkpoint). The test games are not touched.
 
-    python scripts/pursuit_levers.py [--jobs 2] [--only NAME ...] [--variant full] [--out plots/train_pursuit/levers.csv]
+    python scripts/pursuit_levers.py [--jobs 2] [--only NAME ...] [--variant full] [--base TEXT] [--out plots/train_pursuit/levers.csv]
 
 Each run is one variant (default: full) with the default budget; prints and writes one row per run: the
 selection-set capture rate (what defaults are chosen on), the best validation rate and its step,
-and the wall time (noisy: a shared machine).
+and the wall time (noisy: a shared machine). ``--base`` names the defaults the rows were run on
+(rows of different bases are kept side by side: compare rows of one base only).
 """
 from __future__ import annotations
 
@@ -42,15 +43,19 @@ LEVERS: dict[str, dict] = {
                         "learning_rate_final": 1.0e-4},
     # the budget confound of the full vs no_covariance ablation: twice the default steps
     "budget_x2": {"total_timesteps": 240000},
+    # round 3 (on the BN default and the filter with the unbiased conversion): the issue's last two levers
+    "noise_decay": {"noise_sigma_final_share": 0.25},
+    "curriculum": {"curriculum_steps": 60000, "curriculum_start_speed": 2.0},
 }
 
 
-def run(name: str, game: GameParams, base: TrainPursuitParams, scenarios: dict, variant: str = "full") -> dict:
+def run(name: str, game: GameParams, base: TrainPursuitParams, scenarios: dict, variant: str = "full",
+        base_label: str = "") -> dict:
     """Train ``variant`` with one lever changed; its scores."""
     params = dataclasses.replace(base, **LEVERS[name])
     t0 = time.perf_counter()
     _, history = train_ddpg(params, game, variant, scenarios)
-    return {"lever": name, "variant": variant, "changes": str(LEVERS[name]), "select_capture_rate": history.select_capture_rate,
+    return {"lever": name, "variant": variant, "base": base_label, "changes": str(LEVERS[name]), "select_capture_rate": history.select_capture_rate,
             "best_val_capture_rate": history.best_capture_rate, "best_step": history.best_step,
             "final_val_capture_rate": history.rows[-1]["val_capture_rate"],
             "steps": history.rows[-1]["step"], "minutes": (time.perf_counter() - t0) / 60,
@@ -63,6 +68,7 @@ def main() -> None:
     ap.add_argument("--only", nargs="*", choices=sorted(LEVERS))
     ap.add_argument("--out", default="plots/train_pursuit/levers.csv")
     ap.add_argument("--variant", default="full", choices=("full", "no_covariance", "no_uncertainty"))
+    ap.add_argument("--base", default="", help="what the defaults were when these rows ran")
     args = ap.parse_args()
     names = args.only or list(LEVERS)
     # Read once here: every run sees the same params and scenarios, whatever is edited meanwhile.
@@ -73,7 +79,8 @@ def main() -> None:
     n = len(names)
     with ProcessPoolExecutor(args.jobs) as pool:
         rows = []
-        for row in pool.map(run, names, [game] * n, [base] * n, [scenarios] * n, [args.variant] * n):
+        for row in pool.map(run, names, [game] * n, [base] * n, [scenarios] * n, [args.variant] * n,
+                            [args.base] * n):
             rows.append(row)
             print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items() if k != "curve"},
                   flush=True)
@@ -82,7 +89,8 @@ def main() -> None:
         old = pd.read_csv(args.out)
         if "variant" not in old:
             old["variant"] = "full"
-        same = old["lever"].isin(names) & (old["variant"] == args.variant)
+        old["base"] = old["base"].fillna("") if "base" in old else ""
+        same = old["lever"].isin(names) & (old["variant"] == args.variant) & (old["base"] == args.base)
         table = pd.concat([old[~same], table], ignore_index=True)
     os.makedirs(os.path.dirname(args.out), exist_ok=True)
     table.to_csv(args.out, index=False)

@@ -511,6 +511,15 @@ class TrainPursuitParams:
     noise: str = spec("gaussian", choices=("gaussian", "ornstein_uhlenbeck", "none"),
                       doc="exploration noise process N (the seed names none)")
     noise_sigma: float = spec(0.2, ge=0, doc="noise std in normalised action units ([-1, 1])")
+    noise_sigma_final_share: float = spec(1.0, ge=0, le=1,
+                                          doc="share of noise_sigma left at the end of training, reached by a "
+                                              "linear decay (1: constant noise)")
+    curriculum_steps: int = spec(0, ge=0, doc="> 0: a curriculum on target speed. Over the first this many env "
+                                              "steps the envs draw only train scenarios whose target is no "
+                                              "faster than a cap rising linearly from curriculum_start_speed to "
+                                              "the fastest; 0: every scenario from the start")
+    curriculum_start_speed: float = spec(2.0, ge=0, doc="the curriculum's first target-speed cap (m/s; the "
+                                                        "pursuer's top speed is 2)")
     n_envs: int = spec(4, ge=1, doc="vectorised training envs")
     train_freq: int = spec(1, ge=1, doc="env steps (per env) between updates")
     gradient_steps: int = spec(1, ge=-1, doc="gradient steps per update (-1: as many as env steps)")

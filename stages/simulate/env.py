@@ -74,6 +74,7 @@ class PursuitEnv(gym.Env):
         self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
         self.observation_space = gym.spaces.Box(-np.inf, np.inf, (OBS_DIM[obs_kind],), dtype=np.float32)
         self.games: PursuitGames | None = None
+        self.max_target_speed: float | None = None     # a training curriculum's cap (None: all scenarios)
         self._info: dict[str, Any] = {}
         self._history: list[dict[str, np.ndarray]] = []
 
@@ -85,9 +86,18 @@ class PursuitEnv(gym.Env):
                 raise ValueError(f"options['scenario'] lacks {missing}")
             return {k: np.atleast_1d(s[k]) for k in s}
         if self.scenarios is not None:
-            i = int(self.np_random.integers(len(self.scenarios["seed"])))
+            if self.max_target_speed is None:
+                i = int(self.np_random.integers(len(self.scenarios["seed"])))
+            else:
+                slow = np.flatnonzero(np.asarray(self.scenarios["target_speed"]) <= self.max_target_speed)
+                i = int(slow[self.np_random.integers(len(slow))]) if len(slow) else \
+                    int(self.np_random.integers(len(self.scenarios["seed"])))
             return {k: np.atleast_1d(v[i]) for k, v in self.scenarios.items()}
         return sample_scenarios(self.np_random, 1, self.scenario_params)
+
+    def set_max_target_speed(self, cap: float | None) -> None:
+        """Draw later games only from train scenarios with target speed ≤ ``cap`` (None: from all)."""
+        self.max_target_speed = None if cap is None else float(cap)
 
     def reset(self, *, seed: int | None = None, options: dict | None = None):
         super().reset(seed=seed)

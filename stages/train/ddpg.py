@@ -16,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 import torch as th
 from stable_baselines3 import TD3
-from stable_baselines3.common.callbacks import BaseCallback
+from stable_baselines3.common.callbacks import BaseCallback, CallbackList
 from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv
@@ -165,6 +165,44 @@ def make_model(params: TrainPursuitParams, game: GameParams, obs_kind: ObsKind,
     return model
 
 
+def noise_sigmas(noise: Any) -> list[Any]:
+    """The action-noise objects whose ``_sigma`` SB3 reads at every step (one per env)."""
+    if noise is None:
+        return []
+    return list(noise.noises) if isinstance(noise, VectorizedActionNoise) else [noise]
+
+
+class ScheduleCallback(BaseCallback):
+    """Schedules over training's env steps: the exploration noise's linear decay
+    (``noise_sigma_final_share``) and the curriculum's target-speed cap (``curriculum_steps``)."""
+
+    def __init__(self, params: TrainPursuitParams, max_speed: float):
+        super().__init__()
+        self.params, self.max_speed = params, max_speed
+        self.cap: float | None = None
+
+    def _apply(self) -> None:
+        p, frac = self.params, min(self.num_timesteps / self.params.total_timesteps, 1.0)
+        if p.noise_sigma_final_share < 1.0:
+            sigma = p.noise_sigma * (1.0 - (1.0 - p.noise_sigma_final_share) * frac)
+            for noise in noise_sigmas(self.model.action_noise):
+                noise._sigma = sigma * np.ones_like(noise._sigma)
+        if p.curriculum_steps:
+            done = self.num_timesteps >= p.curriculum_steps
+            cap = None if done else p.curriculum_start_speed + (self.max_speed - p.curriculum_start_speed) * \
+                self.num_timesteps / p.curriculum_steps
+            if cap != self.cap:
+                self.training_env.env_method("set_max_target_speed", cap)
+                self.cap = cap
+
+    def _on_training_start(self) -> None:
+        self._apply()
+
+    def _on_step(self) -> bool:
+        self._apply()
+        return True
+
+
 @dataclass
 class TrainingLog:
     """Validation curve: one row per evaluation."""
@@ -235,7 +273,8 @@ def train_ddpg(params: TrainPursuitParams, game: GameParams, variant: str, scena
     train, val, select = split_validation(scenarios, params.eval_games, params.select_games)
     model = make_model(params, game, obs_kind, train)
     callback = ValidationCallback(val, game, obs_kind, params.eval_every, params.keep_best, on_eval, progress)
-    model.learn(total_timesteps=params.total_timesteps, callback=callback)
+    schedule = ScheduleCallback(params, float(np.max(train["target_speed"])))
+    model.learn(total_timesteps=params.total_timesteps, callback=CallbackList([schedule, callback]))
     if params.keep_best and callback.log.best_state is not None:
         model.policy.load_state_dict(callback.log.best_state)
     if params.select_games:

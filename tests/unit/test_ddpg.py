@@ -94,6 +94,39 @@ def test_tiny_learn_runs_and_logs(scenarios):
     assert 0.0 <= history.select_capture_rate <= 1.0
 
 
+def test_schedules_decay_the_noise_and_raise_the_curriculum_cap(scenarios):
+    """Noise σ falls linearly to its final share; the envs' target-speed cap rises from the start
+    speed to the fastest over the curriculum, then is lifted."""
+    from stages.train.ddpg import ScheduleCallback, noise_sigmas
+
+    params = dataclasses.replace(TINY, noise_sigma=0.2, noise_sigma_final_share=0.25, curriculum_steps=100,
+                                 curriculum_start_speed=2.0)
+    m = make_model(params, GAME, "full", scenarios["train"])
+    schedule = ScheduleCallback(params, max_speed=8.0)
+    schedule.init_callback(m)
+    seen = []
+    for step in (0, 50, 100, 200):
+        m.num_timesteps = step
+        schedule.on_step()
+        sigma = {round(float(n._sigma.mean()), 6) for n in noise_sigmas(m.action_noise)}
+        seen.append((sigma, set(m.get_env().get_attr("max_target_speed"))))
+    # total_timesteps 200: σ after 0, 25, 50 and 100 % of training
+    assert [s for s, _ in seen] == [{0.2}, {round(0.2 * (1 - 0.75 * 0.25), 6)}, {round(0.2 * (1 - 0.75 * 0.5), 6)},
+                                    {0.05}]
+    assert [c for _, c in seen] == [{2.0}, {5.0}, {None}, {None}]
+
+
+def test_a_capped_env_draws_only_slow_targets(scenarios):
+    from stages.simulate.env import PursuitEnv
+
+    env = PursuitEnv(game=GAME, scenarios=scenarios["train"])
+    env.set_max_target_speed(3.0)
+    speeds = [env.reset(seed=i)[1]["target_speed"] for i in range(60)]
+    assert max(speeds) <= 3.0 and (scenarios["train"]["target_speed"] > 3.0).any()
+    env.set_max_target_speed(None)
+    assert max(env.reset(seed=i)[1]["target_speed"] for i in range(60)) > 3.0
+
+
 def test_validation_selection_and_train_split_are_disjoint(scenarios):
     train, val, select = split_validation(scenarios["train"], 4, 5)
     ids = [set(part["game_id"].tolist()) for part in (train, val, select)]
