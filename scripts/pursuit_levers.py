@@ -46,6 +46,9 @@ LEVERS: dict[str, dict] = {
     # round 3 (on the BN default and the filter with the unbiased conversion): the last two levers
     "noise_decay": {"noise_sigma_final_share": 0.25},
     "curriculum": {"curriculum_steps": 60000, "curriculum_start_speed": 2.0},
+    # the default with other seeds: how far one run's selection rate moves by chance alone
+    "seed_1": {"seed": 1},
+    "seed_2": {"seed": 2},
 }
 
 
