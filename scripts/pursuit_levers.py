@@ -49,6 +49,9 @@ LEVERS: dict[str, dict] = {
     # the default with other seeds: how far one run's selection rate moves by chance alone
     "seed_1": {"seed": 1},
     "seed_2": {"seed": 2},
+    # the curriculum, the one round-3 lever above the default's seed spread, on the same other seeds
+    "curriculum_seed_1": {"curriculum_steps": 60000, "curriculum_start_speed": 2.0, "seed": 1},
+    "curriculum_seed_2": {"curriculum_steps": 60000, "curriculum_start_speed": 2.0, "seed": 2},
 }
 
 
