@@ -129,7 +129,7 @@ train:
     noise: gaussian
     noise_sigma: 0.2
     noise_sigma_final_share: 1.0   # constant noise (0.25: the decay lever, plots/train_pursuit/levers.csv)
-    curriculum_steps: 0            # no curriculum on target speed (60000: the curriculum lever)
+    curriculum_steps: 60000        # curriculum on target speed, chosen on the selection set over 3 seeds (levers.csv)
     curriculum_start_speed: 2.0
     n_envs: 4
     train_freq: 1
