@@ -52,6 +52,8 @@ LEVERS: dict[str, dict] = {
     # the curriculum, the one round-3 lever above the default's seed spread, on the same other seeds
     "curriculum_seed_1": {"curriculum_steps": 60000, "curriculum_start_speed": 2.0, "seed": 1},
     "curriculum_seed_2": {"curriculum_steps": 60000, "curriculum_start_speed": 2.0, "seed": 2},
+    # round 4 (on the curriculum default): a longer curriculum
+    "curriculum_long": {"curriculum_steps": 90000},
 }
 
 
