@@ -56,14 +56,14 @@ def synthetic_actions(n: int, seed: int = 0):
 
 
 def write_parquet(n: int, path: Path) -> None:
-    from stages.cluster.pursuit_io import ACTIVATIONS_SCHEMA
+    from stages.schemas import PURSUIT_ACTIVATIONS_SCHEMA
 
-    with artifacts.table_writer(path, ACTIVATIONS_SCHEMA) as w:
+    with artifacts.table_writer(path, PURSUIT_ACTIVATIONS_SCHEMA) as w:
         for gid, m in synthetic_games(n):
             flat = pa.array(m.ravel(), type=pa.float16())
             w.write_table(pa.table({"game_id": np.full(len(m), gid, np.int64), "step": np.arange(len(m), dtype=np.int32),
                                     "activations": pa.FixedSizeListArray.from_arrays(flat, DIM)},
-                                   schema=ACTIVATIONS_SCHEMA.arrow))
+                                   schema=PURSUIT_ACTIVATIONS_SCHEMA.arrow))
 
 
 def main() -> None:

@@ -28,7 +28,6 @@ from stages.train.pursuit_policy import actor_inputs
 log = logging.getLogger(__name__)
 TRACK_COLUMNS = ["game_id", "step", "pursuer_x", "pursuer_y", "pursuer_vx", "pursuer_vy", "target_vx", "target_vy",
                  "accel", "dphi"]
-ACTIVATIONS_SCHEMA = PURSUIT_ACTIVATIONS_SCHEMA
 
 def iter_activations(path: Path, batch_games: int = 64) -> Iterator[tuple[int, np.ndarray]]:
     """(game_id, steps × 702 float16 matrix) per game, a few row groups (= games) at a time."""
@@ -110,7 +109,7 @@ def load_recordings(params: ClusterPursuitParams, game: GameParams, transform: s
     if games.empty:
         raise artifacts.ArtifactError(f"data/record/pursuit_games.parquet: no games of policy {params.policy!r}")
     acts_path = artifacts.artifact_path("record/pursuit_activations")
-    artifacts.read_table(acts_path, ACTIVATIONS_SCHEMA, columns=[])
+    artifacts.read_table(acts_path, PURSUIT_ACTIVATIONS_SCHEMA, columns=[])
     recorded = (artifacts.read_params(acts_path) or {}).get("record", {}).get("activations_variant")
     if recorded is not None and f"ddpg_{recorded}" != params.policy:
         raise artifacts.ArtifactError(f"{acts_path}: holds the activations of ddpg_{recorded}, but "

@@ -9,6 +9,8 @@ features are built by the same functions the stage uses.
 """
 from __future__ import annotations
 
+import functools
+import io
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +33,7 @@ class Overlay:
     p_source: str
     strategy: str | None
     commitment: float
+    window: int                  # decisions the commitment is taken over (the trailing window so far)
     supervisor: str
     abort: bool
     at_check: bool               # a check time: the in-game models predicted at this step
@@ -38,7 +41,7 @@ class Overlay:
 
 def load(root: Path) -> tuple[dict, dict[str, Predictor], GameParams]:
     """The manifest, its predictors and the game params, or an ArtifactError naming what is missing."""
-    from stages.predict.pursuit import MANIFEST_SCHEMA, MANIFEST_VERSION
+    from stages.predict.pursuit_competency import MANIFEST_SCHEMA, MANIFEST_VERSION
 
     path = root / MANIFEST
     if not path.exists():
@@ -48,8 +51,20 @@ def load(root: Path) -> tuple[dict, dict[str, Predictor], GameParams]:
     return manifest, models, build(GameParams, manifest["game"], prefix="simulate.pursuit.game", where=str(path))
 
 
+POLICY = Path("data/train/pursuit_full.zip")
+
+
 def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay], str, GameParams]:
-    """Play test game ``game_id`` with the DDPG policy; the steps, one overlay per decision, the outcome."""
+    """Play test game ``game_id`` with the DDPG policy; the steps, one overlay per decision, the outcome.
+
+    A page view asks for the readout and then the replay of the same game: the replay is kept
+    (a few games, read-only) until the manifest or the policy file changes on disk."""
+    stamps = tuple((root / p).stat().st_mtime_ns if (root / p).exists() else 0 for p in (MANIFEST, POLICY))
+    return _replay(int(game_id), Path(root).resolve(), stamps)
+
+
+@functools.lru_cache(maxsize=8)
+def _replay(game_id: int, root: Path, _stamps: tuple[int, int]) -> tuple[dict, list[Overlay], str, GameParams]:
     from stages.cluster.commitment import volatility_curve
     from stages.predict.pursuit_history import cumulative_distance, prefix_features
     from stages.record.activations import recording
@@ -66,7 +81,7 @@ def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay],
         raise ValueError(f"game {game_id} is not a test game (ids {int(ids.min())}–{int(ids.max())})")
     i = int(np.flatnonzero(ids == game_id)[0])
     scenario = {k: np.asarray(v)[i:i + 1] for k, v in table.items()}
-    policy = load_policy(root / "data/train/pursuit_full.zip", "ddpg_full", "full")
+    policy = load_policy(root / POLICY, "ddpg_full", "full")
     with recording(policy.actor, ACTIVATION_LAYERS, ACTIVATION_DIM) as rec:
         result = play_games(policy, scenario, game, record_steps=True, observer=rec)
         acts_table = rec.table(activation_schema("play", ACTIVATION_DIM))
@@ -95,7 +110,7 @@ def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay],
             aborted = aborted or (th is not None and p < th)
         w = acts[max(0, t + 1 - window): t + 1]
         com = volatility_curve(w, len(w), signed).commitment
-        out.append(Overlay(t, p, source, strategy, com, supervisor, aborted, t in checks))
+        out.append(Overlay(t, p, source, strategy, com, len(w), supervisor, aborted, t in checks))
     return steps, out, outcome, game
 
 
@@ -109,19 +124,29 @@ def readout(game_id: int, root: Path = Path(".")) -> dict:
             "supervisor": first.supervisor, "checks": checks, "aborted": bool(ov[-1].abort)}
 
 
-def gif_bytes(game_id: int, root: Path = Path("."), every: int = 10) -> bytes:
-    """The game's GIF with the overlay, as bytes (written through a temp file)."""
-    import tempfile
-
-    with tempfile.TemporaryDirectory() as d:
-        path = Path(d) / "game.gif"
-        render_gif(game_id, path, root, every=every)
-        return path.read_bytes()
+def gif_bytes(game_id: int, root: Path = Path("."), every: int = 10, fps: int = 8) -> bytes:
+    """The game's GIF with the overlay, as bytes."""
+    buf = io.BytesIO()
+    _save_gif(gif_frames(game_id, root, every), buf, fps)
+    return buf.getvalue()
 
 
-def render_gif(game_id: int, out_path: Path, root: Path = Path("."), every: int = 5, fps: int = 8,
-               size_px: int = 520) -> int:
-    """Write the game's GIF with the overlay; returns the number of frames."""
+def render_gif(game_id: int, out_path: Path, root: Path = Path("."), every: int = 5, fps: int = 8) -> int:
+    """Write the game's GIF with the overlay (atomically); returns the number of frames."""
+    frames = gif_frames(game_id, root, every)
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    with artifacts.atomic_path(out_path, suffix=".gif") as tmp:
+        _save_gif(frames, tmp, fps)
+    return len(frames)
+
+
+def _save_gif(frames: list, fp, fps: int) -> None:
+    frames[0].save(fp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+
+
+def gif_frames(game_id: int, root: Path = Path("."), every: int = 5, size_px: int = 520) -> list:
+    """The game drawn every ``every`` steps (and at its end) with the overlay, as PIL images."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -142,14 +167,10 @@ def render_gif(game_id: int, out_path: Path, root: Path = Path("."), every: int 
         draw_game(ax, track, game, title=f"test game {game_id} · t = {t * game.dt:.0f} s{end}")
         text = (f"P(capture) {o.p_capture:.2f} ({o.p_source})\n"
                 f"strategy: {o.strategy or '—'}\n"
-                f"commitment (last {min(t + 1, 20)} steps): {o.commitment:.0f}\n"
+                f"commitment (last {o.window} steps): {o.commitment:.0f}\n"
                 f"supervisor at t = 0: {o.supervisor}\n"
                 f"abort rule: {'ABORT' if o.abort else 'continue'}")
         ax.text(0.02, 0.02, text, transform=ax.transAxes, fontsize=7, va="bottom", family="monospace",
                 bbox={"facecolor": "white", "alpha": 0.85, "edgecolor": "0.6"})
         frames.append(Image.fromarray(figure_to_rgb(fig)))
-    out_path = Path(out_path)
-    out_path.parent.mkdir(parents=True, exist_ok=True)
-    with artifacts.atomic_path(out_path, suffix=".gif") as tmp:
-        frames[0].save(tmp, format="GIF", save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
-    return len(frames)
+    return frames

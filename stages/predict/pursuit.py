@@ -31,8 +31,9 @@ from stages.params import (ClusterPursuitParams, GameParams, PredictPursuitParam
                            TrainPursuitParams, load_params, to_dict)
 from stages.predict import pursuit_figures
 from stages.predict.models import Predictor, make_model
-from stages.predict.pursuit_competency import (BinnedRate, ConstantClass, fit_calibrated, probability_scores,
-                                               reliability, score_auroc, tree_for)
+from stages.predict.pursuit_competency import (MANIFEST_SCHEMA, MANIFEST_VERSION, BinnedRate, ConstantClass,
+                                               fit_calibrated, probability_scores, reliability, score_auroc,
+                                               tree_for)
 from stages.predict.pursuit_history import Played, PlaySettings, fit_tokeniser, play_and_record
 from stages.predict.supervisor import WaitOutcomes, abort_tradeoff, oracle, saved_at_loss, tradeoff
 from stages.schemas import GAMES_SCHEMA, STRATEGIES_SCHEMA
@@ -46,7 +47,6 @@ OUT = artifacts.DATA_DIR / "predict"
 MODELS = OUT / "pursuit_models"
 PLOTS = artifacts.PLOTS_DIR / "predict_pursuit"
 CONDITIONS = ["initial_distance", "initial_angle", "target_speed"]
-MANIFEST_SCHEMA, MANIFEST_VERSION = "caml.pursuit_competency", 1
 HISTORY_SCHEMA = artifacts.Schema("pursuit_history", 1, pa.schema([
     ("game_id", pa.int64()), ("seed", pa.int64()), ("wait", pa.int32()), ("outcome", pa.string()),
     ("steps", pa.int32()), ("distance", pa.float64()), ("hold_distance", pa.float64()), ("started", pa.bool_()),

@@ -22,6 +22,9 @@ from stages.params import TreeModelParams
 from stages.predict.models import Calibration, Predictor, make_model
 from stages.predict.risk import expected_calibration_error, reliability_table
 
+# The manifest predict_pursuit writes beside its models and the online replay reads.
+MANIFEST_SCHEMA, MANIFEST_VERSION = "caml.pursuit_competency", 1
+
 
 @dataclass
 class BinnedRate:

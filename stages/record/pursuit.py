@@ -36,7 +36,6 @@ log = logging.getLogger(__name__)
 PLOTS = artifacts.PLOTS_DIR / "record_pursuit"
 DDPG_FULL = "ddpg_full"
 DDPG_ABLATIONS = ("ddpg_no_covariance", "ddpg_no_uncertainty")
-ACTIVATIONS_SCHEMA = PURSUIT_ACTIVATIONS_SCHEMA
 FIGURES = {"target_speed": "Figures 5–6", "initial_distance": "Figures 7–8", "initial_angle": "Figures 9–10"}
 
 
@@ -87,7 +86,7 @@ def _play(policy, scenarios: dict, game: GameParams, params: RecordPursuitParams
         def batch_done(n: int) -> None:
             bar.update(n)
             if recorder is not None:
-                write_by_game(activations_writer, recorder.table(ACTIVATIONS_SCHEMA))
+                write_by_game(activations_writer, recorder.table(PURSUIT_ACTIVATIONS_SCHEMA))
 
         result = play_games(policy, scenarios, game, record_steps=params.save_steps, batch_size=batch_size,
                             observer=recorder, progress=batch_done)
@@ -116,7 +115,7 @@ def main() -> None:
             for v in params.ddpg_variants]
     frames = []
     with artifacts.table_writer(artifacts.artifact_path("record/pursuit_steps"), STEPS_SCHEMA, meta) as steps_w, \
-            artifacts.table_writer(artifacts.artifact_path("record/pursuit_activations"), ACTIVATIONS_SCHEMA,
+            artifacts.table_writer(artifacts.artifact_path("record/pursuit_activations"), PURSUIT_ACTIVATIONS_SCHEMA,
                                    meta) as acts_w:
         for policy in make_baselines(params.baselines, game):
             frames.append(_play(policy, scenarios, game, params, params.batch_size, steps_w))

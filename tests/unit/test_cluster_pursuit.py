@@ -12,7 +12,8 @@ from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
 from stages.cluster.pursuit import COMMITMENT_SCHEMA, STRATEGIES_SCHEMA
-from stages.cluster.pursuit_io import ACTIVATIONS_SCHEMA, iter_activations
+from stages.cluster.pursuit_io import iter_activations
+from stages.schemas import PURSUIT_ACTIVATIONS_SCHEMA
 from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
 from stages.params import ClusterPursuitParams, EmbeddingParams, KChoiceParams
 
@@ -42,12 +43,12 @@ def synthetic(n=40, dim=702, seed=0):
 def test_iter_activations_reads_back_games(tmp_path):
     acts, _, _ = synthetic(n=5)
     path = tmp_path / "a.parquet"
-    with artifacts.table_writer(path, ACTIVATIONS_SCHEMA) as w:
+    with artifacts.table_writer(path, PURSUIT_ACTIVATIONS_SCHEMA) as w:
         for gid, m in acts:
             flat = pa.array(m.ravel(), type=pa.float16())
             w.write_table(pa.table({"game_id": np.full(len(m), gid, np.int64), "step": np.arange(len(m), dtype=np.int32),
                                     "activations": pa.FixedSizeListArray.from_arrays(flat, 702)},
-                                   schema=ACTIVATIONS_SCHEMA.arrow))
+                                   schema=PURSUIT_ACTIVATIONS_SCHEMA.arrow))
     back = list(iter_activations(path, batch_games=2))
     assert [g for g, _ in back] == [g for g, _ in acts]
     for (_, a), (_, b) in zip(acts, back):
