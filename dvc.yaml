@@ -182,6 +182,7 @@ stages:
       - stages/encode/image_words.py
       - stages/encode/topics.py
       - stages/encode/similarity.py
+      - stages/encode/bank_index.py
       - stages/encode/familiarity.py
       - stages/encode/familiarity_report.py
       - stages/encode/baselines.py
@@ -198,6 +199,7 @@ stages:
       - stages/hooks.py
       - stages/train/classifier.py
       - stages/sampling.py
+      - stages/bootstrap.py
       - stages/simulate/frames.py
       - stages/simulate/world.py
       - stages/simulate/camera.py
@@ -272,6 +274,7 @@ stages:
       - stages/predict/features.py
       - stages/predict/explain.py
       - stages/predict/evaluation.py
+      - stages/predict/performance.py
       - stages/predict/risk.py
       - stages/predict/trust.py
       - stages/predict/confidnet.py
@@ -287,6 +290,7 @@ stages:
       - stages/hooks.py
       - stages/train/classifier.py
       - stages/sampling.py
+      - stages/bootstrap.py
       - stages/simulate/camera.py
       - stages/simulate/frames.py
       - stages/simulate/world.py

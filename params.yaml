@@ -251,18 +251,21 @@ encode:
     # calibrate, channels and rule chosen on calibrate vs the shift world and the calibrate faults
     novelty:
       channels: [layout_kl, image_stats, image_stats_local, photometric, word_distance, topic_fit, reconstruction,
-                 cnn_mahalanobis]
+                 cnn_mahalanobis, colour_rarity]
       select: true
       combine: auto
       image_stats_components: 50
       grid_rows: 3
       grid_cols: 3
       far_quantile: 0.99
+      colour_bins: [45, 16, 16]    # H, S, V bins the colour-rarity channel counts pixel colours on
+      colour_quantile: 0.999
       max_fit_rows: 4000
       min_gain: 1.0e-3
       false_alarm: 0.05
       windows: [1, 5, 10, 20]
       online_window: 10
+      bootstrap: 1000       # paired path-bootstrap resamples: ours minus each baseline, with an interval
     interpreter:
       n_sigma: 2.0
       min_support: 20
@@ -384,6 +387,13 @@ predict:
         weight_decay: 1.0e-4
         dropout: 0.1
       calibration: isotonic
+      features: auto                        # topics + p(blocked) (the text), or + the familiarity score
+      choose_roles: [shift]                 # source, kind and features are chosen on the validation shift ...
+      calibration_roles: [calibrate, shift] # ... and the calibration map fitted here
+      bootstrap: 1000                       # paired path-bootstrap resamples of each reported difference
+      source: auto                          # learn from the classifier's training frames (fit) or unseen ones
+      unseen_roles: [calibrate, fault_calibrate]   # never the choose roles
+      folds: 5                              # the unseen pool's cross-fitting, by path
     baselines:
       trust_k: 10
       trust_alpha: 0.0

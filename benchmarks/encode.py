@@ -50,7 +50,8 @@ def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray], model: no
             ae = model.models.get("autoencoder")
             cells = None if ae is None else parce.cell_reconstruction_loss(ae, im[None], *model.grid)
             x = novelty.frame_inputs(im[None], model.grid, encoder, docs, orb, colour, layout,
-                                     (model.orb_far, model.colour_far), np.zeros(1), np.zeros(1), cells)
+                                     (model.orb_far, model.colour_far), np.zeros(1), np.zeros(1), cells,
+                                     model.colour_bins if "colour_rarity" in model.channels else None)
             model.familiarity(x)
         t_words += mid - tic
         t_hdp += end - mid

@@ -1,4 +1,4 @@
-"""The README's familiarity tables, printed as Markdown from the committed metrics and plots files
+"""The README's familiarity and failure-prediction tables, printed as Markdown from the committed metrics and plots files
 (metrics/encode_obstacles.json, metrics/predict_obstacles.json, plots/encode_obstacles/*.csv), so
 every figure there comes from a file a run wrote.
 
@@ -102,16 +102,68 @@ def triage_table(pred: dict) -> str:
     return "\n".join(rows) + "\n\n" + "\n".join(lines)
 
 
+def _ci(d: dict) -> str:
+    return "—" if "mean" not in d else f"{d['mean']:+.3f} [{d['ci_low']:+.3f}, {d['ci_high']:+.3f}]"
+
+
+def paired_table(paired: dict) -> str:
+    """Ours minus each baseline, AUROC, with the paired path-bootstrap 95 % interval."""
+    tasks = [t for t in ("test_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout") if t in paired]
+    names = [b for b in BASELINES if any(b in paired[t] for t in tasks)]
+    rows = ["| ours minus | " + " | ".join(tasks) + " |", "|" + "---|" * (len(tasks) + 1)]
+    for b in names:
+        rows.append(f"| {b.replace('_', ' ')} | " + " | ".join(_ci(paired[t].get(b, {})) for t in tasks) + " |")
+    return "\n".join(rows)
+
+
+FAILURE_SCORES = ("competency", "competency_text", "competency_similarity", "competency_topics_only", "msp",
+                  "confidnet", "trust_score", "knn_familiarity", "familiarity")
+
+
+def failure_table(pred: dict) -> str:
+    """Failure prediction per score: AUROC / AURC / AUGRC on the raw score, ECE on the calibrated one."""
+    perf = pred["performance"]
+    sets = [s for s in ("holdout", "test") if s in perf]
+    head = " | ".join(f"{s} ({perf[s]['_frames']['n']:,}, {perf[s]['_frames']['errors']:,} errors)" for s in sets)
+    rows = [f"| score | {head} |", "|" + "---|" * (len(sets) + 1)]
+    for name in FAILURE_SCORES:
+        if name not in perf[sets[0]]:
+            continue
+        cells = []
+        for s in sets:
+            d = perf[s][name]
+            ece = "—" if d.get("ece") is None else f"{d['ece']:.3f}"
+            cells.append(f"{_f(d['auroc'])} / {_f(d['aurc'])} / {_f(d['augrc'])} / {ece}")
+        rows.append(f"| {name.replace('_', ' ')} | " + " | ".join(cells) + " |")
+    lines = [f"Chosen: {perf['model']} on {perf['features']} from {perf['source']} frames "
+             f"({perf['fitted_frames']:,} fitted; choose-role AUROC {perf['choose_auroc']}); calibration "
+             f"{perf['calibration']} on {' + '.join(perf['calibration_roles'])}.", "",
+             "| competency minus | " + " | ".join(f"{s} AUROC" for s in sets) + " | "
+             + " | ".join(f"{s} AURC" for s in sets) + " |", "|" + "---|" * (2 * len(sets) + 1)]
+    for other in ("msp", "competency_text", "confidnet"):
+        key = f"competency_minus_{other}"
+        if key in perf[sets[0]]:
+            lines.append(f"| {other.replace('_', ' ')} | " + " | ".join(_ci(perf[s][key]) for s in sets) + " | "
+                         + " | ".join(_ci(perf[s][key + "_aurc"]) for s in sets) + " |")
+    ece = {s: perf[s]["competency"].get("ece_calibrate_only_map") for s in sets}
+    lines += ["", "ECE of the chosen predictor with the map fitted on calibrate alone: "
+              + ", ".join(f"{s} {_f(v)}" for s, v in ece.items())]
+    return "\n".join(rows) + "\n\n" + "\n".join(lines)
+
+
 def main() -> None:
     enc = json.loads(Path("metrics/encode_obstacles.json").read_text())
     pred = json.loads(Path("metrics/predict_obstacles.json").read_text())
     m = enc["familiarity_model"]
     print(f"Familiarity: channels {' + '.join(m['channels'])}, rule {m['rule']}, threshold {m['threshold']}\n")
     print(frame_table(enc["familiarity"]), "\n")
+    if enc.get("familiarity_paired"):
+        print(paired_table(enc["familiarity_paired"]), "\n")
     print(property_table(enc["familiarity"]), "\n")
     print(window_table(enc["familiarity_window"]), "\n")
     print(ablation_table(Path("plots/encode_obstacles/novelty_ablation.csv")), "\n")
-    print(triage_table(pred))
+    print(triage_table(pred), "\n")
+    print(failure_table(pred))
 
 
 if __name__ == "__main__":

@@ -766,7 +766,7 @@ class FamiliarityParams:
 
 
 NOVELTY_CHANNELS = ("layout_kl", "image_stats", "image_stats_local", "photometric", "word_distance", "topic_fit",
-                    "reconstruction", "cnn_mahalanobis")
+                    "reconstruction", "cnn_mahalanobis", "colour_rarity")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -775,7 +775,7 @@ class NoveltyParams:
 
     channels: tuple[str, ...] = spec(NOVELTY_CHANNELS, choices=NOVELTY_CHANNELS,
                                      doc="candidate channels; the combination keeps those that help on the "
-                                         "choose roles (greedy forward selection)")
+                                         "choose roles (floating forward selection)")
     select: bool = spec(True, doc="choose the channels on calibrate vs shift and fault_calibrate "
                                   "(false: combine every listed channel)")
     combine: str = spec("auto", choices=("auto", "min_p", "fisher"),
@@ -786,6 +786,10 @@ class NoveltyParams:
     grid_cols: int = spec(3, ge=1, doc="image-statistics grid columns")
     far_quantile: float = spec(0.99, gt=0.5, lt=1, doc="a word distance is 'far' beyond this quantile of "
                                                        "the fit frames' distances")
+    colour_bins: tuple[int, ...] = spec((45, 16, 16), ge=1, le=256, doc="colour-rarity channel: the fine "
+                                        "HSV grid (H, S, V bins) its pixel colours are counted on")
+    colour_quantile: float = spec(0.999, gt=0, lt=1, doc="colour-rarity channel: a frame's score is this "
+                                  "quantile of its pixels' colour surprisal")
     max_fit_rows: int = spec(6000, ge=10, doc="fit frames (a seeded sample) fitting each channel's model")
     min_gain: float = spec(1.0e-3, ge=0, doc="forward selection stops when no channel adds this much AUROC")
     false_alarm: float = spec(0.05, gt=0, lt=1, doc="share of calibrate frames flagged unfamiliar (the "
@@ -793,6 +797,13 @@ class NoveltyParams:
                                                     "ever alarm (the window's)")
     windows: tuple[int, ...] = spec((1, 5, 10, 20), ge=1, doc="window lengths N (frames of a path so far)")
     online_window: int = spec(10, ge=1, doc="the window a stream's verdict uses (caml assess DIR)")
+    bootstrap: int = spec(1000, ge=0, doc="paired path-bootstrap resamples of ours minus each baseline on "
+                                          "the headline report tasks (0: none)")
+
+    def __post_init__(self) -> None:
+        if len(self.colour_bins) != 3:
+            raise ParamsError("params.yaml: encode.obstacles.novelty.colour_bins must be three bin counts "
+                              f"(H, S, V), got {list(self.colour_bins)}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -901,6 +912,35 @@ class PerformancePredictorParams:
     mlp: MLPParams = spec(MLPParams(), doc="MLP")
     calibration: str = spec("isotonic", choices=("isotonic", "sigmoid"),
                             doc="calibration map fitted on the calibration split (isotonic or Platt)")
+    features: str = spec("auto", choices=("auto", "topics_p_blocked", "topics_p_blocked_familiarity"),
+                         doc="topics + p(blocked) (the text) or with the familiarity score too; auto: the "
+                             "higher failure AUROC on the choose roles")
+    choose_roles: tuple[str, ...] = spec(("shift",), choices=("calibrate", "shift"),
+                                         doc="frames the source, model kind and features are chosen on "
+                                             "(calibrate: held-out train-world paths; shift: the "
+                                             "validation-shift world)")
+    calibration_roles: tuple[str, ...] = spec(("calibrate", "shift"), choices=("calibrate", "shift"),
+                                              doc="frames the calibration map is fitted on (a map fitted "
+                                                  "where the shift is holds up better under shift)")
+    bootstrap: int = spec(1000, ge=10, doc="paired path-bootstrap resamples of each reported difference")
+    source: str = spec("auto", choices=("auto", "fit", "unseen"),
+                       doc="frames whose errors it learns from: the classifier's own training frames (fit, the "
+                           "text), the pool of frames it never trained on (unseen, cross-fitted by path), or "
+                           "the better on the choose roles (auto)")
+    unseen_roles: tuple[str, ...] = spec(("calibrate", "fault_calibrate"),
+                                         choices=("calibrate", "shift", "fault_calibrate"),
+                                         doc="the 'unseen' source's pool: choose-only frames the classifier "
+                                             "never trained on (none of choose_roles)")
+    folds: int = spec(5, ge=2, doc="path folds of the 'unseen' source's cross-fitting")
+
+    def __post_init__(self) -> None:
+        both = sorted(set(self.unseen_roles) & set(self.choose_roles))
+        if both:
+            # out-of-fold scores are honest frame by frame, but a choice between sources made on frames
+            # from the pool's own distribution favours the pool (measured: it picked a predictor that
+            # lost 0.07 test AUROC to the text's)
+            raise ParamsError(f"params.yaml: predict.obstacles.performance: {both} in both unseen_roles and "
+                              "choose_roles; the sources must be chosen on frames neither was fitted on")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -127,6 +127,7 @@ class FamiliarityResult:
     selection_table: list[dict] = field(default_factory=list)
     scores: dict = field(default_factory=dict)        # every score compared, higher = more familiar
     ablation: pd.DataFrame = field(default_factory=pd.DataFrame)   # report.ablation_table
+    paired: dict = field(default_factory=dict)        # report.paired_against_baselines
 
 
 def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndarray,
@@ -180,7 +181,9 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
     if encoded is not None and images is not None:
         t0 = time.perf_counter()
         x = novelty.frame_inputs(images, grid, encoded.encoder, encoded.docs, encoded.orb_dist, encoded.colour_dist,
-                                 layout, encoded.far, fam.kth_kl, -base["mahalanobis"], reconstruction)
+                                 layout, encoded.far, fam.kth_kl, -base["mahalanobis"], reconstruction,
+                                 tuple(params.novelty.colour_bins) if "colour_rarity" in params.novelty.channels
+                                 else None)
         model, sel_table, channel_scores = fit_novelty(x, meta, encoded, params)
         if "cnn_mahalanobis" in model.channels:
             model.models["cnn_mahalanobis"] = maha       # the online service scores new frames with it
@@ -212,9 +215,15 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
         "familiar": familiarity >= fam_threshold,
     })
     detection = report.detection_tasks(scores, meta)
+    t0 = time.perf_counter()
+    # ours against every practitioner's score (not our own channels, which are parts of it)
+    compared = tuple(k for k in scores if k != "familiarity" and not k.startswith("channel_"))
+    paired = (report.paired_against_baselines(scores, meta, compared, params.novelty.bootstrap, params.seed)
+              if params.novelty.bootstrap else {})
+    seconds["paired_bootstrap"] = time.perf_counter() - t0
     return FamiliarityResult(frame, threshold, table, detection, fault_headline(meta, fam.similar_count),
                              historical_auroc(fam.historical_accuracy, correct, role), seconds, model, sel_table,
-                             scores, ablation)
+                             scores, ablation, paired)
 
 
 def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded, params: EncodeObstacleParams):
@@ -228,8 +237,10 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
     sample = np.sort(rng.choice(fit_idx, min(nv.max_fit_rows, len(fit_idx)), replace=False))
     model = novelty.NoveltyModel(grid=(nv.grid_rows, nv.grid_cols), per_cell=x.image_stats.shape[1] // (nv.grid_rows * nv.grid_cols),
                                  orb_far=encoded.far[0], colour_far=encoded.far[1],
-                                 image_stats_components=nv.image_stats_components, seed=params.seed)
-    candidates = tuple(c for c in nv.channels if c != "reconstruction" or x.reconstruction is not None)
+                                 image_stats_components=nv.image_stats_components, seed=params.seed,
+                                 colour_bins=tuple(nv.colour_bins), colour_quantile=nv.colour_quantile)
+    candidates = tuple(c for c in nv.channels if (c != "reconstruction" or x.reconstruction is not None)
+                       and (c != "colour_rarity" or x.colour_hist is not None))
     model.fit_channels(x.subset(sample), candidates)
     channel_scores = model.channel_scores(x, candidates)
     cal = role == "calibrate"

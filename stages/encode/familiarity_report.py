@@ -78,6 +78,35 @@ def detection_tasks(scores: dict[str, np.ndarray], meta: pd.DataFrame) -> dict:
     return out
 
 
+PAIRED_TASKS = ("test_vs_holdout", "fault_vs_holdout", "test_own_ground_vs_holdout")
+
+
+def _auroc(y: np.ndarray, s: np.ndarray) -> float | None:
+    """Detection AUROC, in-distribution positive (None with one class)."""
+    return float(roc_auc_score(y, s)) if 0 < y.sum() < len(y) else None
+
+
+def paired_against_baselines(scores: dict[str, np.ndarray], meta: pd.DataFrame, baselines: tuple[str, ...],
+                             n_boot: int, seed: int) -> dict:
+    """task -> baseline -> familiarity's AUROC minus the baseline's, with a paired path-bootstrap
+    interval (:func:`stages.bootstrap.paired_difference`), on the report tasks of :data:`PAIRED_TASKS`."""
+    from stages import bootstrap
+
+    report, _ = task_masks(meta)
+    key = _path_key(meta)
+    out = {}
+    for task in PAIRED_TASKS:
+        inside, outside = report.get(task, (np.zeros(len(meta), bool),) * 2)
+        rows = inside | outside
+        if not (inside.any() and outside.any()):
+            continue
+        y = inside[rows]
+        out[task] = {b: bootstrap.paired_difference(_auroc, y, scores["familiarity"][rows], scores[b][rows],
+                                                    key[rows], n_boot, seed=seed)
+                     for b in baselines if b in scores}
+    return out
+
+
 def _path_key(meta: pd.DataFrame) -> np.ndarray:
     return (meta["world"].astype(str) + "/" + meta["path"].astype(str)).to_numpy()
 

@@ -19,13 +19,17 @@ word). Each *channel* here measures one kind of novelty as a score, higher = mor
   frame-level residual dilutes it;
 * ``reconstruction``: a small autoencoder's per-cell reconstruction error (the one PaRCE trains), as
   a Mahalanobis distance of the log errors (two-sided: a black or flat frame reconstructs too well).
+* ``colour_rarity``: how rare the frame's rarest colours were in the fit frames: the upper
+  ``colour_quantile`` of its pixels' surprisal −log p(colour) over a fine HSV grid. A new object of a
+  few hundred pixels is a sliver of every histogram share and of the topic layout, but its colours
+  may be ones no fit frame showed (:class:`ColourRarity`).
 
 Every channel model is fitted on ``fit`` frames only. Channels are made comparable by their
 empirical upper-tail p-value among ``calibrate`` frames (held-out, in-distribution): p = (1 + #cal
 frames at least as novel) / (1 + #cal). The familiarity is ``log min_c p_c`` (``min_p``: the most
 alarming channel decides) or ``Σ_c log p_c`` (``fisher``); higher = more familiar. Which channels
 and which rule: chosen on the choose roles only (calibrate against the validation-shift world and
-the calibrate fault episodes), by greedy forward selection.
+the calibrate fault episodes), by floating forward selection (forward steps, each followed by dropping what became redundant).
 """
 from __future__ import annotations
 
@@ -38,7 +42,7 @@ from sklearn.covariance import LedoitWolf
 from sklearn.metrics import roc_auc_score
 from sklearn.preprocessing import StandardScaler
 
-from stages.encode.ood_scores import ImageStatsProbe, image_statistics
+from stages.encode.ood_scores import ImageStatsProbe, colour_histograms, image_statistics
 
 log = logging.getLogger(__name__)
 
@@ -131,6 +135,42 @@ class LocalResidual:
         return np.max(np.stack(errs, axis=1), axis=1)
 
 
+class ColourRarity:
+    """Surprisal of each pixel's fine HSV colour under the fit frames' pixel colours; a frame's score is
+    the ``quantile`` of its pixels' surprisal (``numpy.quantile(..., method="inverted_cdf")`` over the
+    frame's pixels, computed from its sparse counts): the rarest colours that still cover a few pixels.
+
+    ``alpha``: the pseudo-count of every bin, so a colour no fit frame showed has a finite surprisal.
+    """
+
+    def __init__(self, quantile: float = 0.999, alpha: float = 0.01) -> None:
+        if not 0.0 < quantile < 1.0:
+            raise ValueError(f"colour_quantile must be in (0, 1), got {quantile!r}")
+        self.quantile, self.alpha = quantile, alpha
+
+    def fit(self, hist) -> "ColourRarity":
+        counts = np.asarray(hist.sum(axis=0), np.float64).ravel() + self.alpha
+        self.surprisal_ = -np.log(counts / counts.sum())
+        return self
+
+    def score(self, hist) -> np.ndarray:
+        hist = hist.tocsr()
+        if hist.shape[1] != len(self.surprisal_):
+            raise ValueError(f"colour histograms have {hist.shape[1]} bins, the channel was fitted on "
+                             f"{len(self.surprisal_)} (another colour_bins?)")
+        out = np.zeros(hist.shape[0])
+        for i in range(hist.shape[0]):
+            lo, hi = hist.indptr[i], hist.indptr[i + 1]
+            if lo == hi:
+                continue
+            s = self.surprisal_[hist.indices[lo:hi]]
+            order = np.argsort(s, kind="stable")
+            cum = np.cumsum(hist.data[lo:hi][order])
+            # inverted CDF: the smallest surprisal whose pixel share reaches the quantile
+            out[i] = s[order][min(np.searchsorted(cum, self.quantile * cum[-1], side="left"), len(cum) - 1)]
+        return out
+
+
 class GaussianNovelty:
     """Squared Mahalanobis distance to a single Gaussian (standardised, Ledoit–Wolf shrunk) fitted on
     in-distribution rows: a two-sided novelty score for a few dependent features."""
@@ -156,8 +196,9 @@ class NoveltyInputs:
     kth_kl: np.ndarray             # (n,) layout KL to the k-th most similar stored experience
     cnn_mahalanobis: np.ndarray    # (n,) squared Mahalanobis distance of the CNN features
     reconstruction: np.ndarray | None = None   # (n, cells) the autoencoder's per-cell error (None: no autoencoder)
+    colour_hist: object | None = None          # (n, bins) sparse CSR fine-HSV pixel counts (None: not computed)
 
-    FIELDS = ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis", "reconstruction")
+    FIELDS = ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis", "reconstruction", "colour_hist")
 
     def __len__(self) -> int:
         return len(self.kth_kl)
@@ -176,6 +217,8 @@ class NoveltyModel:
     colour_far: float
     image_stats_components: int = 50
     seed: int = 0
+    colour_bins: tuple[int, int, int] = (45, 16, 16)
+    colour_quantile: float = 0.999
     channels: tuple[str, ...] = ()
     rule: str = "min_p"
     threshold: float = float("-inf")                  # familiar iff familiarity ≥ threshold
@@ -234,6 +277,11 @@ class NoveltyModel:
                     raise ValueError("novelty channel 'reconstruction' needs the autoencoder's per-cell errors "
                                      "(encode.obstacles.familiarity.parce_fit_frames > 0)")
                 self.models[name] = GaussianNovelty().fit(np.log(x.reconstruction + RECONSTRUCTION_FLOOR))
+            elif name == "colour_rarity":
+                if x.colour_hist is None:
+                    raise ValueError("novelty channel 'colour_rarity' needs the frames' colour histograms "
+                                     "(frame_inputs with colour_bins)")
+                self.models[name] = ColourRarity(self.colour_quantile).fit(x.colour_hist)
             elif name not in ("layout_kl", "cnn_mahalanobis"):
                 raise ValueError(f"unknown novelty channel {name!r}")
         return self
@@ -259,6 +307,8 @@ class NoveltyModel:
                 out[name] = self.models[name].score(x.image_stats)
             elif name == "reconstruction":
                 out[name] = self.models[name].score(np.log(x.reconstruction + RECONSTRUCTION_FLOOR))
+            elif name == "colour_rarity":
+                out[name] = self.models[name].score(x.colour_hist)
         return out
 
     def set_reference(self, scores: dict[str, np.ndarray]) -> None:
@@ -337,7 +387,9 @@ def nearest_distance(query: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 def select_channels(model: NoveltyModel, p_cal: dict, p_out: list[dict], candidates: tuple[str, ...],
                     rules: tuple[str, ...], min_gain: float, select: bool) -> tuple[tuple[str, ...], str, list[dict]]:
-    """Greedy forward selection of channels (and the rule) on the choose roles.
+    """Floating forward selection of channels (and the rule) on the choose roles: add the channel that
+    helps most; after each addition, drop any earlier one whose removal helps; stop when no step
+    gains ``min_gain``.
 
     ``p_cal``: p-values of the calibrate frames per channel; ``p_out``: one dict per out-of-distribution
     choose set (the shift world, the calibrate fault episodes). The objective is the mean AUROC of
@@ -377,6 +429,21 @@ def select_channels(model: NoveltyModel, p_cal: dict, p_out: list[dict], candida
             if value < current + min_gain:
                 break
             chosen, current = chosen + (c,), value
+            # the floating step (Pudil et al. 1994): drop an earlier pick that the later ones made
+            # redundant, while dropping it helps (forward selection alone can keep a channel chosen
+            # by a hair at step one that every later set is better without)
+            while len(chosen) > 2:
+                drops = []
+                for d in chosen[:-1]:
+                    rest = tuple(x for x in chosen if x != d)
+                    value, aurocs = objective(rest, rule)
+                    table.append({"rule": rule, "channels": "+".join(rest), "objective": value,
+                                  **{f"auroc_{i}": a for i, a in enumerate(aurocs)}})
+                    drops.append((value, rest))
+                value, rest = max(drops)
+                if value < current + min_gain:
+                    break
+                chosen, current = rest, value
         if current > best[0]:
             best = (current, chosen, rule)
     log.info("novelty channels: %s (%s), choose-role AUROC %.4f", "+".join(best[1]), best[2], best[0])
@@ -392,7 +459,8 @@ def far_distances(orb_dist: list[np.ndarray], colour_dist: list[np.ndarray], qua
 def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[np.ndarray],
                  orb_dist: list[np.ndarray], colour_dist: list[np.ndarray], layout: np.ndarray,
                  far: tuple[float, float], kth_kl: np.ndarray, cnn_mahalanobis: np.ndarray,
-                 reconstruction: np.ndarray | None = None) -> NoveltyInputs:
+                 reconstruction: np.ndarray | None = None,
+                 colour_bins: tuple[int, int, int] | None = None) -> NoveltyInputs:
     """Everything the channels read for a batch of frames, from the encoder's one pass over them (the
     stage and the online service both call this).
 
@@ -400,11 +468,13 @@ def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[
     ``layout``: their topic layouts as stored (float32 values); ``far``: the fit frames' far distances;
     ``kth_kl``: the layout KL to the k-th most similar stored experience; ``cnn_mahalanobis``: the
     squared Mahalanobis distance of the classifier's penultimate features; ``reconstruction``: the
-    autoencoder's per-cell errors (:func:`stages.encode.parce.cell_reconstruction_loss`), if any.
+    autoencoder's per-cell errors (:func:`stages.encode.parce.cell_reconstruction_loss`), if any;
+    ``colour_bins``: the fine HSV grid of the colour-rarity channel (None: no colour histograms).
     """
     topic_docs, _ = encoder.topic_documents(docs)
     topic_fit = topic_features(layout, topic_docs, encoder.blocks, encoder.topics.topic_word_, encoder.topics.seen_)
     return NoveltyInputs(image_statistics(images, rows=grid[0], cols=grid[1]),
                          word_features(orb_dist, colour_dist, *far), topic_fit,
                          np.asarray(kth_kl, np.float64), np.asarray(cnn_mahalanobis, np.float64),
-                         None if reconstruction is None else np.asarray(reconstruction, np.float64))
+                         None if reconstruction is None else np.asarray(reconstruction, np.float64),
+                         None if colour_bins is None else colour_histograms(images, tuple(colour_bins)))

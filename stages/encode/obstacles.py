@@ -140,6 +140,7 @@ def main() -> None:
                               "chosen_on": ["calibrate", "shift", "fault_calibrate"],
                               "unfamiliar_share": {r: r4(1 - f["familiar"].to_numpy()[role == r].mean())
                                                    for r in np.unique(role)}},
+        "familiarity_paired": fam.paired,
         "familiarity_window": _round_tree(windows),
         "fault_headline": fam.headline,
         "stability": {key: r4(v) for key, v in summary.items()},

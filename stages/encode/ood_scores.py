@@ -532,3 +532,33 @@ class ImageStatsProbe(BaseEstimator):
     def score_features(self, F) -> np.ndarray:
         """−(squared reconstruction error) of already computed statistics."""
         return -self.feature_error(F)
+
+
+def hsv_codes(images, bins: tuple[int, int, int]) -> np.ndarray:
+    """(n, H·W) int32: each pixel's bin of a fine joint HSV grid (OpenCV's H in [0, 180), S and V in
+    [0, 256)), bin = (H·bh // 180, S·bs // 256, V·bv // 256) flattened H-major."""
+    imgs = check_images(images)
+    if len(bins) != 3 or not all(isinstance(b, (int, np.integer)) and 1 <= b <= 256 for b in bins):
+        raise ValueError(f"bins must be three ints in [1, 256] (H, S, V), got {bins!r}")
+    bh, bs, bv = (int(b) for b in bins)
+    n, H, W, _ = imgs.shape
+    # pixel-wise conversion: the batch stacked into one tall image converts frame by frame unchanged
+    hsv = cv2.cvtColor(imgs.reshape(n * H, W, 3), cv2.COLOR_RGB2HSV).reshape(n, H * W, 3).astype(np.int32)
+    h = (hsv[..., 0] * bh // 180).clip(max=bh - 1)
+    return (h * bs + hsv[..., 1] * bs // 256) * bv + hsv[..., 2] * bv // 256
+
+
+def colour_histograms(images, bins: tuple[int, int, int], chunk_size: int = 256):
+    """(n, bh·bs·bv) scipy.sparse CSR pixel counts of each frame over :func:`hsv_codes`' bins: a frame
+    touches a few hundred of the thousands of fine colours, so the counts are stored sparse."""
+    from scipy import sparse
+
+    imgs = check_images(images)
+    n_bins = int(np.prod(bins))
+    parts = []
+    for start in range(0, len(imgs), chunk_size):
+        codes = hsv_codes(imgs[start:start + chunk_size], bins)
+        rows = np.repeat(np.arange(len(codes)), codes.shape[1])
+        parts.append(sparse.csr_matrix((np.ones(codes.size, np.int32), (rows, codes.ravel())),
+                                       shape=(len(codes), n_bins)))      # duplicates summed: counts
+    return sparse.vstack(parts, format="csr")

@@ -12,12 +12,20 @@ a query against the whole bank is one matrix–vector product (no loop over expe
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import sparse
 
+if TYPE_CHECKING:
+    from stages.encode import bank_index
+
 # Queries per block of the (queries × bank) KL matrix: bounds memory to ~block × n_bank × 8 bytes.
 QUERY_BLOCK = 512
+# From this many stored rows on, :func:`familiarity` answers from the bank's compact exact form
+# (stages.encode.bank_index.CompactBank: same answers, a fraction of the bytes read per query).
+COMPACT_MIN_ROWS = 2048
 
 
 def smooth(p: np.ndarray, eps: float, blocks: int = 1) -> np.ndarray:
@@ -72,6 +80,12 @@ class Bank:
     def n_topics(self) -> int:
         return self.s.shape[1]
 
+    @cached_property
+    def compact(self) -> "bank_index.CompactBank":
+        """This bank in 16-bit codes, tiled and bounded (built on first use, then kept)."""
+        from stages.encode import bank_index  # numba kernels: imported only where a bank is queried
+        return bank_index.CompactBank.from_bank(self)
+
     def __len__(self) -> int:
         return self.s.shape[0]
 
@@ -115,8 +129,23 @@ def familiarity(p: np.ndarray, bank: Bank, correct: np.ndarray, threshold: float
     """Similar experiences (KL < ``threshold``) of each query, in blocks of queries.
 
     ``correct`` (n_b,) is the stored performance; ``strategies`` (n_b,) the stored strategy ids
-    (negative: unknown), counted per query into ``n_strategies`` columns.
+    (negative: unknown), counted per query into ``n_strategies`` columns. Banks of
+    ``COMPACT_MIN_ROWS`` rows or more are searched in their compact form (``bank.compact``), with
+    the same answers: counts identical, KLs those of :func:`kl_to_bank`.
     """
+    correct = np.asarray(correct, dtype=np.float64)
+    if len(correct) != len(bank):
+        raise ValueError(f"memory bank: {len(correct)} performance values for {len(bank)} experiences")
+    if len(bank) >= COMPACT_MIN_ROWS:
+        return bank.compact.familiarity(p, correct, threshold, query_groups, strategies, n_strategies, kth)
+    return familiarity_dense(p, bank, correct, threshold, query_groups, strategies, n_strategies, kth, block)
+
+
+def familiarity_dense(p: np.ndarray, bank: Bank, correct: np.ndarray, threshold: float,
+                      query_groups: np.ndarray | None = None, strategies: np.ndarray | None = None,
+                      n_strategies: int = 0, kth: int = 1, block: int = QUERY_BLOCK) -> Familiarity:
+    """:func:`familiarity` from the whole (queries × bank) KL matrix of :func:`kl_to_bank`, a block
+    of queries at a time: the reference the compact path is held to."""
     correct = np.asarray(correct, dtype=np.float64)
     if len(correct) != len(bank):
         raise ValueError(f"memory bank: {len(correct)} performance values for {len(bank)} experiences")

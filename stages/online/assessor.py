@@ -23,6 +23,7 @@ from stages import artifacts
 from stages.encode import novelty, parce, similarity, window
 from stages.encode.bank import bank_schema, topic_matrix
 from stages.encode.encoder import ExperienceEncoder
+from stages.online import trust
 from stages.online.store import ExperienceStore
 from stages.predict.assess import CompetencyModel, FrameEvidence, assess_batch
 from stages.train.classifier import infer_with_activations, load_model, to_tensor
@@ -33,6 +34,9 @@ NOVELTY = Path("data/encode/obstacle_novelty.joblib")
 BANK = Path("data/cluster/obstacle_memory_bank.parquet")
 MODEL = Path("data/predict/obstacle_models/competency.json")
 STORE = Path("data/online/ingested.sqlite")
+# what an assessment is made of, by the name its "artifacts" field gives each short hash
+ARTIFACTS = {"classifier": CLASSIFIER, "encoder": ENCODER, "novelty_model": NOVELTY, "competency_model": MODEL,
+             "memory_bank": BANK}
 MAX_UPLOAD_BYTES = 4 * 1024 * 1024
 MAX_PIXELS = 4096 * 4096
 
@@ -89,6 +93,8 @@ class OnlineAssessor:
         # the tree models' and BLAS's OpenMP pools too: unbounded, two service workers oversubscribe
         # the cores (measured 14.8 → 31.4 requests/s with one thread each)
         threadpool_limits(threads)
+        # every artifact checked against the checkout's dvc.lock before any is read (some are pickles)
+        self.artifacts = trust.verify_all(root, ARTIFACTS)
         self.classifier = load_model(root / CLASSIFIER)
         self.image_size = int(self.classifier.config["image_size"])
         self.encoder = ExperienceEncoder.load(root / ENCODER)
@@ -184,7 +190,8 @@ class OnlineAssessor:
         ae = m.models.get("autoencoder")
         cells = None if ae is None else parce.cell_reconstruction_loss(ae, images, *m.grid)
         x = novelty.frame_inputs(images, m.grid, self.encoder, words[0], words[1], words[2], layout,
-                                 (m.orb_far, m.colour_far), kth_kl, cnn, cells)
+                                 (m.orb_far, m.colour_far), kth_kl, cnn, cells,
+                                 m.colour_bins if "colour_rarity" in m.channels else None)
         return m.familiarity(x, self.ingested_novelty), m.embed(x)
 
     def assess_images(self, images: np.ndarray, frame_ids: list | None = None,
@@ -221,7 +228,9 @@ class OnlineAssessor:
         model = self._model_with_labels()
         assessed = assess_batch(FrameEvidence(topics, p_blocked.astype(np.float64), fam.similar_count,
                                               fam.historical_accuracy, self.encoder_version,
-                                              familiarity >= self.novelty.threshold), model)
+                                              familiarity >= self.novelty.threshold,
+                                              # as stored offline (float32 Parquet): the trees split on it
+                                              familiarity.astype(np.float32).astype(np.float64)), model)
         t5 = time.perf_counter()
         per = {"classifier": (t1 - t0), "encoder": (t2 - t1), "similarity": (t3 - t2), "familiarity": (t4 - t3),
                "assessment": (t5 - t4)}
@@ -243,6 +252,7 @@ class OnlineAssessor:
                 "topics": [float(x) for x in topics[i]],
                 "timings_ms": {k: round(1000 * v / n, 3) for k, v in per.items()}
                 | {"total": round(1000 * sum(per.values()) / n, 3)},
+                "artifacts": dict(self.artifacts),
             })
             out.append(d)
         return out, embedding

@@ -1,7 +1,9 @@
 """``caml``: assess frames from the command line, or serve the assessment and the Competency UI.
 
     caml assess IMAGE|DIR|frames.parquet ...     one JSON line per frame on stdout
-    caml serve [--host 127.0.0.1] [--port 8000]  the service and the UI (http://127.0.0.1:8000/)
+    caml serve [--host 127.0.0.1] [--port 8000]  the service and the UI (http://127.0.0.1:8000/); off
+                                                 loopback only with an API token (CAML_API_TOKEN or
+                                                 CAML_API_TOKEN_FILE / --token-file)
     caml play GAME_ID [--out game.gif]           a pursuit test game with its live competency overlay
 """
 from __future__ import annotations
@@ -41,6 +43,10 @@ output, one JSON object per line and frame:
   topics                 the frame's topic distribution
   timings_ms             per frame: classifier, encoder, similarity, assessment (predictors,
                          SHAP, statements, analyzer) and total
+  artifacts              the short (8 hex) DVC hashes of the artifacts that made the assessment, each
+                         checked against the root's dvc.lock before it was loaded: classifier,
+                         encoder, novelty_model, competency_model (the obstacle_models/ directory),
+                         memory_bank
   truth                  parquet input: world, property, fault, fault_mode, blocked
   familiarity            the familiarity score (higher = more familiar; stages.encode.novelty): the
                          frame is familiar when it is ≥ thresholds.min_familiarity and it has similar
@@ -53,8 +59,8 @@ output, one JSON object per line and frame:
   error                  instead of the above when a frame cannot be assessed (exit code 1)
 
 exit codes: 0 every frame assessed; 1 some frames could not be (their lines carry "error");
-2 bad arguments or a path that does not exist; 3 the pipeline's artifacts are missing or
-incompatible (run dvc repro).
+2 bad arguments or a path that does not exist; 3 the pipeline's artifacts are missing, incompatible
+or not the ones dvc.lock records (the message says whether to run dvc repro or dvc checkout).
 """
 
 
@@ -141,6 +147,24 @@ def cmd_assess(args) -> int:
 def cmd_serve(args) -> int:
     import uvicorn
 
+    from stages.online import auth
+
+    if args.token_file:     # the workers read the file themselves: the token never enters argv or the env
+        os.environ[auth.TOKEN_FILE_ENV] = str(Path(args.token_file).resolve())
+    try:
+        auth.check_bind(args.host, auth.load_token())
+    except auth.TokenError as exc:
+        print(f"caml serve: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    from stages import artifacts
+    from stages.online import trust
+    from stages.online.assessor import ARTIFACTS
+
+    try:    # one line before uvicorn starts, not a worker's traceback (the workers check again, cached)
+        trust.verify_all(Path(args.root), ARTIFACTS)
+    except artifacts.ArtifactError as exc:
+        print(f"caml serve: {exc}", file=sys.stderr)
+        return EXIT_ARTIFACTS
     os.environ["CAML_ROOT"] = str(Path(args.root).resolve())
     if args.store:
         os.environ["CAML_STORE"] = str(Path(args.store).resolve())
@@ -151,18 +175,19 @@ def cmd_serve(args) -> int:
 
 def cmd_play(args) -> int:
     from stages import artifacts
-    from stages.online.pursuit_play import render_gif
+    from stages.online.pursuit_play import artifact_hashes, render_gif
 
     out = Path(args.out or f"pursuit_game_{args.game_id}.gif")
     try:
         n = render_gif(args.game_id, out, Path(args.root), every=args.every, fps=args.fps)
+        hashes = artifact_hashes(Path(args.root))
     except artifacts.ArtifactError as exc:
         print(f"caml play: {exc}", file=sys.stderr)
         return EXIT_ARTIFACTS
     except ValueError as exc:
         print(f"caml play: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    print(f"{out}: {n} frames")
+    print(f"{out}: {n} frames (artifacts {json.dumps(hashes)})")
     return EXIT_OK
 
 
@@ -183,6 +208,9 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--workers", type=int, default=1, help="worker processes, each with its own loaded artifacts")
     s.add_argument("--root", default=".")
     s.add_argument("--store", default=None)
+    s.add_argument("--token-file", default=None, metavar="PATH",
+                   help="a file holding the API token for the write endpoints (or set CAML_API_TOKEN / "
+                        "CAML_API_TOKEN_FILE); required off loopback. The token itself is never an option.")
     s.set_defaults(func=cmd_serve)
     g = sub.add_parser("play", help="render a pursuit test game (GIF) with its live competency overlay")
     g.add_argument("game_id", type=int, help="a test game id (data/simulate/pursuit_test.parquet)")

@@ -17,11 +17,14 @@ from pathlib import Path
 import numpy as np
 
 from stages import artifacts
+from stages.online import trust
 from stages.params import GameParams, build
 from stages.predict.models import Predictor, read_versioned_json
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 
 MANIFEST = Path("data/predict/pursuit_models/pursuit_competency.json")
+POLICY = Path("data/train/pursuit_full.zip")
+TEST_GAMES = Path("data/simulate/pursuit_test.parquet")
 
 
 @dataclass
@@ -46,25 +49,32 @@ def load(root: Path) -> tuple[dict, dict[str, Predictor], GameParams]:
     path = root / MANIFEST
     if not path.exists():
         raise artifacts.ArtifactError(f"{path}: not found (run the pipeline: dvc repro predict_pursuit)")
+    trust.verify(root, MANIFEST)        # the whole models directory: its predictors are joblib pickles
     manifest = read_versioned_json(path, MANIFEST_SCHEMA, MANIFEST_VERSION, "pursuit competency manifest")
     models = {name: Predictor.load(path.parent / file) for name, file in manifest["models"].items()}
     return manifest, models, build(GameParams, manifest["game"], prefix="simulate.pursuit.game", where=str(path))
 
 
-POLICY = Path("data/train/pursuit_full.zip")
+def artifact_hashes(root: Path) -> dict[str, str]:
+    """Verify what a replay loads against ``root/dvc.lock`` (an UntrustedArtifactError names a mismatch);
+    the short hashes by name."""
+    return trust.verify_all(root, {"pursuit_models": MANIFEST, "policy": POLICY, "test_games": TEST_GAMES})
 
 
 def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay], str, GameParams]:
     """Play test game ``game_id`` with the DDPG policy; the steps, one overlay per decision, the outcome.
 
     A page view asks for the readout and then the replay of the same game: the replay is kept
-    (a few games, read-only) until the manifest or the policy file changes on disk."""
-    stamps = tuple((root / p).stat().st_mtime_ns if (root / p).exists() else 0 for p in (MANIFEST, POLICY))
-    return _replay(int(game_id), Path(root).resolve(), stamps)
+    (a few games, read-only) under the verified hashes of what produced it, so a changed artifact is
+    checked again and replayed afresh."""
+    if not (root / MANIFEST).exists():     # the usual first-run case: say which stage makes it
+        raise artifacts.ArtifactError(f"{root / MANIFEST}: not found (run the pipeline: dvc repro predict_pursuit)")
+    hashes = tuple(artifact_hashes(Path(root)).items())
+    return _replay(int(game_id), Path(root).resolve(), hashes)
 
 
 @functools.lru_cache(maxsize=8)
-def _replay(game_id: int, root: Path, _stamps: tuple[int, int]) -> tuple[dict, list[Overlay], str, GameParams]:
+def _replay(game_id: int, root: Path, _hashes: tuple) -> tuple[dict, list[Overlay], str, GameParams]:
     from stages.cluster.commitment import volatility_curve
     from stages.predict.pursuit_history import cumulative_distance, prefix_features
     from stages.record.activations import recording
@@ -75,7 +85,7 @@ def _replay(game_id: int, root: Path, _stamps: tuple[int, int]) -> tuple[dict, l
     from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS, actor_inputs
 
     manifest, models, game = load(root)
-    table = artifacts.read_table(root / "data/simulate/pursuit_test.parquet", SCENARIO_SCHEMA).to_pydict()
+    table = artifacts.read_table(root / TEST_GAMES, SCENARIO_SCHEMA).to_pydict()
     ids = np.asarray(table["game_id"])
     if game_id not in set(ids.tolist()):
         raise ValueError(f"game {game_id} is not a test game (ids {int(ids.min())}–{int(ids.max())})")
@@ -121,7 +131,8 @@ def readout(game_id: int, root: Path = Path(".")) -> dict:
     checks = [{"t": o.step, "p_capture": o.p_capture, "strategy": o.strategy, "abort": o.abort,
                "commitment": o.commitment} for o in ov if o.at_check]
     return {"game_id": int(game_id), "outcome": outcome, "steps": len(ov), "p_capture_before": first.p_capture,
-            "supervisor": first.supervisor, "checks": checks, "aborted": bool(ov[-1].abort)}
+            "supervisor": first.supervisor, "checks": checks, "aborted": bool(ov[-1].abort),
+            "artifacts": artifact_hashes(root)}
 
 
 def gif_bytes(game_id: int, root: Path = Path("."), every: int = 10, fps: int = 8) -> bytes:

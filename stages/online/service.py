@@ -6,6 +6,10 @@ upload), ``POST /labels`` and ``POST /experiences`` (the Element Ingester), ``GE
 agent's page) with ``GET /pursuit/games/{game_id}.json`` and ``.gif`` (a test game's competency
 readout and its replay, from predict_pursuit's artifacts), OpenAPI docs at ``/docs``.
 A bad request is a 4xx with a message; only a broken deployment (missing artifacts) can give 5xx.
+With an API token (stages.online.auth) every request that can change what the service believes (all
+but GET/HEAD/OPTIONS and the read-only ``POST /assess``) needs ``Authorization: Bearer <token>``, else
+401. Every artifact it reads (the assessor's, the gallery's Parquet files) is first checked against
+the served checkout's ``dvc.lock`` (stages.online.trust); /health and every assessment name their short hashes.
 """
 from __future__ import annotations
 
@@ -20,6 +24,8 @@ from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
 from pydantic import BaseModel, Field
 
+from stages.artifacts import ArtifactError
+from stages.online import auth, trust
 from stages.online.assessor import MAX_UPLOAD_BYTES, ImageError, OnlineAssessor, decode_image
 from stages.online.store import StoreError
 
@@ -42,6 +48,7 @@ def gallery_examples(root: Path, per_group: int = 6, seed: int = 0) -> list[dict
     roles_path, frames_path = root / GALLERY_ROLES, root / GALLERY_FRAMES
     if not roles_path.exists() or not frames_path.exists():
         return []
+    trust.verify_all(root, {"assessments": GALLERY_ROLES, "frames": GALLERY_FRAMES})
     roles = pq.read_table(roles_path, columns=["frame_id", "role", "property", "correct"]).to_pandas()
     frames = pq.read_table(frames_path, columns=["frame_id", "world", "fault_mode", "blocked"]).to_pandas()
     df = roles.merge(frames, on="frame_id")
@@ -56,14 +63,26 @@ def gallery_examples(root: Path, per_group: int = 6, seed: int = 0) -> list[dict
     return out
 
 
-def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
-    """The app around one loaded assessor (one per worker process)."""
+def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | None = None) -> FastAPI:
+    """The app around one loaded assessor (one per worker process); with ``token``, the write
+    endpoints answer 401 without ``Authorization: Bearer <token>``."""
     app = FastAPI(title="CAML competency assessment", version="1.0",
                   description="One camera frame in, the competency assessment of the obstacle classifier out.")
     lock = threading.Lock()     # the assessor's torch model and bank refresh are not re-entrant
     examples = gallery_examples(root)
     example_ids = {e["frame_id"] for e in examples}
     png_cache: dict[int, bytes] = {}
+
+    if token is not None:
+        @app.middleware("http")
+        async def _require_token(request: Request, call_next):
+            # before routing and before the body is read: an unauthenticated upload costs nothing
+            if auth.needs_token(request.method, request.url.path) and not auth.authorized(
+                    request.headers.get("authorization"), token):
+                return JSONResponse(status_code=401, headers={"WWW-Authenticate": "Bearer"},
+                                    content={"error": "unauthorized",
+                                             "detail": "this endpoint needs Authorization: Bearer <CAML_API_TOKEN>"})
+            return await call_next(request)
 
     @app.exception_handler(RequestValidationError)
     async def _validation(request: Request, exc: RequestValidationError):
@@ -86,7 +105,8 @@ def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
     @app.get("/health")
     def health() -> dict:
         return {"status": "ok", "encoder_version": assessor.encoder_version,
-                "stored_experiences": int(len(assessor.bank)), "ingested": assessor.n_ingested}
+                "stored_experiences": int(len(assessor.bank)), "ingested": assessor.n_ingested,
+                "artifacts": dict(assessor.artifacts), "writes": "token required" if token else "open"}
 
     @app.post("/assess")
     def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame")) -> dict:
@@ -126,6 +146,10 @@ def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
         if frame_id not in png_cache:
             import pyarrow.parquet as pq
 
+            try:
+                trust.verify(root, GALLERY_FRAMES)  # cached: hashed again only if the file changed since start
+            except ArtifactError as exc:
+                raise HTTPException(503, str(exc)) from None
             t = pq.read_table(root / GALLERY_FRAMES, columns=["frame_id", "png"],
                               filters=[("frame_id", "=", frame_id)])
             png_cache[frame_id] = t.column("png")[0].as_py()
@@ -140,8 +164,6 @@ def create_app(assessor: OnlineAssessor, root: Path = Path(".")) -> FastAPI:
         return FileResponse(STATIC / "pursuit.html")
 
     def _pursuit(call):
-        from stages.artifacts import ArtifactError
-
         try:
             with lock:         # one replay at a time: the DDPG policy and torch are shared
                 return call()
@@ -171,4 +193,5 @@ def app_from_env() -> FastAPI:
     """uvicorn's factory for ``--workers`` > 1: each worker loads its own assessor."""
     root = Path(os.environ.get("CAML_ROOT", "."))
     store = os.environ.get("CAML_STORE")
-    return create_app(OnlineAssessor(root, Path(store) if store else None), root)
+    token = auth.load_token()              # `caml serve` checked it (and the bind address) before starting
+    return create_app(OnlineAssessor(root, Path(store) if store else None), root, token)

@@ -36,6 +36,7 @@ class FrameEvidence:
     encoder_version: str                    # the encoder that produced the topics
     novelty_familiar: np.ndarray | bool | None = None  # the familiarity score's verdict (stages.encode.novelty);
                                                        # None: no verdict, the similar count alone decides
+    familiarity: np.ndarray | float | None = None      # the familiarity score itself (a predictor's feature)
 
 
 @dataclass(frozen=True)
@@ -196,7 +197,7 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
                          f"{novel_ok.shape[0]} familiarity verdicts")
     xs = feat.build(model.strategy_features, topics, ev.p_blocked, n_topics=model.n_topics)
     xp = feat.build(model.performance_features, topics, ev.p_blocked, count, hist, model.prior_accuracy,
-                    n_topics=model.n_topics)
+                    n_topics=model.n_topics, familiarity=ev.familiarity)
     sp = model.strategy.proba(xs)
     s_idx = np.argmax(sp, axis=1)
     strategy = np.asarray(model.strategy.classes)[s_idx]

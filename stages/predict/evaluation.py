@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 from sklearn.metrics import confusion_matrix, roc_auc_score
 
+from stages import bootstrap
 from stages.predict import risk
 
 
@@ -68,22 +69,39 @@ def confusion(y_true, y_pred, classes) -> np.ndarray:
 
 
 # ------------------------------------------------------------------------- failure detection
-def failure_scores(correct: np.ndarray, scores: dict[str, np.ndarray], probabilities: set[str],
+RANKING_METRICS = {"auroc": risk.failure_auroc, "aurc": risk.aurc, "augrc": risk.augrc}
+"""How well a score ranks failures (AUROC: higher is better; AURC and AUGRC: lower is better)."""
+
+
+def failure_scores(correct: np.ndarray, scores: dict[str, np.ndarray], probabilities: dict[str, np.ndarray],
                    n_bins: int = 15) -> dict[str, dict]:
-    """Per score (higher = more likely correct): failure AUROC, AURC, excess AURC and, for scores
-    that are probabilities of being correct, ECE. Every score on the same frames."""
+    """Per score (higher = more likely correct): failure AUROC, AURC, excess AURC and AUGRC on the
+    score itself, and ECE on ``probabilities[name]`` (its calibrated probability of being correct) where
+    it has one. Ranking is judged on the raw score: a calibration map is a step function whose ties
+    would cost a continuous score nothing and a calibrated one its resolution. Every score on the same frames."""
     correct = np.asarray(correct, bool)
     out = {}
     for name, s in scores.items():
         s = np.asarray(s, np.float64)
         if s.shape != correct.shape:
             raise ValueError(f"score {name!r} has {s.shape} values for {correct.shape} frames")
-        out[name] = {"auroc": r4(risk.failure_auroc(correct, s)), "aurc": r4(risk.aurc(correct, s)),
-                     "excess_aurc": r4(risk.excess_aurc(correct, s)),
-                     "ece": r4(risk.expected_calibration_error(correct, np.clip(s, 0, 1), n_bins))
-                     if name in probabilities else None}
+        out[name] = {**{k: r4(f(correct, s)) for k, f in RANKING_METRICS.items()},
+                     "excess_aurc": r4(risk.excess_aurc(correct, s))}
+        if name in probabilities:
+            out[name]["ece"] = r4(risk.expected_calibration_error(correct, np.clip(probabilities[name], 0, 1), n_bins))
     out["_frames"] = {"n": int(len(correct)), "errors": int((~correct).sum())}
     return out
+
+
+def paired_difference(correct: np.ndarray, a: np.ndarray, b: np.ndarray, groups: np.ndarray, metric: str = "auroc",
+                      n_boot: int = 1000, confidence: float = 0.95, seed: int = 0) -> dict:
+    """metric(a) − metric(b) of failure prediction on the same frames, with a paired bootstrap interval
+    over ``groups`` (paths; :func:`stages.bootstrap.paired_difference`)."""
+    if metric not in RANKING_METRICS:
+        raise ValueError(f"metric must be one of {', '.join(RANKING_METRICS)}, got {metric!r}")
+    correct = np.asarray(correct, bool)
+    out = bootstrap.paired_difference(RANKING_METRICS[metric], correct, a, b, groups, n_boot, confidence, seed)
+    return {**out, "metric": metric}
 
 
 # -------------------------------------------------------------------------------- the analyzer

@@ -3,13 +3,15 @@
 Strategy predictor: the frame's topic distribution. Performance predictor: topics + the
 classifier's p(blocked) (the text); the similarity variant adds the memory bank's answer —
 log(1 + similar count), the historical accuracy among the similar experiences (the bank's
-overall accuracy where nothing is similar) and whether anything was similar.
+overall accuracy where nothing is similar) and whether anything was similar; the familiarity
+variant adds the familiarity score (stages.encode.novelty: log of the smallest channel p-value,
+≤ 0, higher = more familiar), what the classifier has not seen.
 """
 from __future__ import annotations
 
 import numpy as np
 
-FEATURE_SETS = ("topics", "topics_p_blocked", "topics_p_blocked_similarity")
+FEATURE_SETS = ("topics", "topics_p_blocked", "topics_p_blocked_similarity", "topics_p_blocked_familiarity")
 SIMILARITY_FEATURES = ["log1p_similar_count", "historical_accuracy", "has_similar"]
 
 
@@ -25,11 +27,13 @@ def feature_names(feature_set: str, n_topics: int) -> list[str]:
         names.append("p_blocked")
     if feature_set == "topics_p_blocked_similarity":
         names += SIMILARITY_FEATURES
+    if feature_set == "topics_p_blocked_familiarity":
+        names.append("familiarity")
     return names
 
 
 def build(feature_set: str, topics: np.ndarray, p_blocked=None, similar_count=None, historical_accuracy=None,
-          prior_accuracy: float | None = None, n_topics: int | None = None) -> np.ndarray:
+          prior_accuracy: float | None = None, n_topics: int | None = None, familiarity=None) -> np.ndarray:
     """The (n, features) matrix of ``feature_set``; ``n_topics`` (if given) must match the topics' width.
 
     ``prior_accuracy`` fills the historical accuracy of frames with no similar experience.
@@ -41,7 +45,7 @@ def build(feature_set: str, topics: np.ndarray, p_blocked=None, similar_count=No
     if not np.isfinite(topics).all():
         raise ValueError("topic vector has NaN or infinite weights")
     cols = [topics]
-    if feature_set in ("topics_p_blocked", "topics_p_blocked_similarity"):
+    if feature_set in ("topics_p_blocked", "topics_p_blocked_similarity", "topics_p_blocked_familiarity"):
         if p_blocked is None:
             raise ValueError(f"feature set {feature_set!r} needs p_blocked")
         p = np.asarray(p_blocked, dtype=np.float64).reshape(-1, 1)
@@ -58,6 +62,13 @@ def build(feature_set: str, topics: np.ndarray, p_blocked=None, similar_count=No
             raise ValueError(f"similar_count / historical_accuracy must be {topics.shape[0]} values, counts ≥ 0")
         has = (count > 0) & np.isfinite(hist)
         cols += [np.log1p(count)[:, None], np.where(has, hist, prior_accuracy)[:, None], has[:, None].astype(float)]
+    elif feature_set == "topics_p_blocked_familiarity":
+        if familiarity is None:
+            raise ValueError("feature set 'topics_p_blocked_familiarity' needs the familiarity score")
+        f = np.asarray(familiarity, dtype=np.float64).reshape(-1, 1)
+        if f.shape[0] != topics.shape[0] or not np.isfinite(f).all():
+            raise ValueError(f"familiarity must be {topics.shape[0]} finite scores, got {f.shape[0]}")
+        cols.append(f)
     elif feature_set not in FEATURE_SETS:
         raise ValueError(f"feature set must be one of {', '.join(FEATURE_SETS)}, got {feature_set!r}")
     return np.hstack(cols)

@@ -6,7 +6,8 @@ why (SHAP conditions) and decide whether a human should take over (Chapter 4 §5
 Frames and their roles — nothing is chosen or calibrated on a frame that reports:
 - fit (the classifier's own training paths): fits every predictor and baseline;
 - calibrate (half the held-out train-world paths, drawn once by record_obstacles) chooses the model
-  kinds, fits the calibration map and the analyzer's threshold; ``holdout`` only reports;
+  kinds and the analyzer's threshold; with the validation-shift world (``shift``, choose-only) it
+  chooses the performance predictor's features and fits its calibration map; ``holdout`` only reports;
 - test world and the report fault episodes (``fault``): only report.
 
 Reads data/encode/{obstacle_topics, obstacle_familiarity, obstacle_topic_labels}.parquet,
@@ -46,6 +47,7 @@ from stages.predict.explain import gini_comparison
 from stages.predict.assess import CompetencyModel, FrameEvidence, Thresholds, assess_batch
 from stages.predict.confidnet import ConfidNet, true_class_probability
 from stages.predict.models import Calibration, Predictor, make_model
+from stages.predict.performance import SOURCES, SourceFit, fit_source
 from stages.predict.trust import TrustScore
 from stages.params import PredictObstacleParams, load_params, to_dict
 from stages.record.recording import read_obstacle_recording
@@ -61,6 +63,7 @@ BANK = "cluster/obstacle_memory_bank"
 ASSESSMENTS = "predict/obstacle_assessments"
 SHAP_VALUES = "predict/obstacle_shap"
 KINDS = ("hgb", "mlp")
+PERFORMANCE_SETS = ("topics_p_blocked", "topics_p_blocked_familiarity")
 EVAL_SETS = ("holdout", "test", "fault")
 
 
@@ -137,6 +140,16 @@ def load_inputs() -> pd.DataFrame:
 def fit_kinds(kind: str, X: np.ndarray, y: np.ndarray, tree, mlp, seed: int) -> dict[str, object]:
     """The candidate models fitted on the fit frames: both kinds for "auto", else the one asked."""
     return {k: make_model(k, tree, mlp, seed).fit(X, y) for k in (KINDS if kind == "auto" else (kind,))}
+
+
+def performance_predictor(kind: str, fitted: SourceFit, feature_set: str, n_topics: int, correct: np.ndarray,
+                          calib: np.ndarray, method: str, encoder_version: str) -> Predictor:
+    """A fitted performance model as a Predictor, its calibration map fitted on the honest (out-of-fold
+    where the model saw them) scores of the ``calib`` rows."""
+    pred = Predictor(kind, fitted.model, feat.feature_names(feature_set, n_topics), [False, True],
+                     info={"encoder_version": encoder_version, "feature_set": feature_set, "source": fitted.source})
+    pred.calibration = Calibration.fit(method, fitted.honest[calib], correct[calib])
+    return pred
 
 
 def strategy_sensitivity(clusterer, frame: pd.DataFrame, X: np.ndarray, role: np.ndarray,
@@ -228,30 +241,53 @@ def main() -> None:
     timings["strategy_sensitivity_s"] = time.perf_counter() - t
     log.info("sensitivity to k: %s", strat_metrics["sensitivity_k"])
 
-    # ---- performance predictor: topics + p(blocked) → correct? --------------------------------
+    # ---- performance predictor: topics + p(blocked) (+ familiarity) → correct? ------------------
     pp = params.performance
-    x_perf = feat.build("topics_p_blocked", topics, p_blocked)
-    x_sim = feat.build("topics_p_blocked_similarity", topics, p_blocked, frame["similar_count"].to_numpy(),
-                       frame["historical_accuracy"].to_numpy(np.float64), prior_accuracy)
+    fam_score = frame["familiarity"].to_numpy(np.float64)
+    choose, calib = np.isin(role, pp.choose_roles), np.isin(role, pp.calibration_roles)
+    pool = np.isin(role, pp.unseen_roles)
+    groups = (frame["world"].astype(str) + "/" + frame["path"].astype(str)).to_numpy()
+    x_sets = {f: feat.build(f, topics, p_blocked, frame["similar_count"].to_numpy(),
+                            frame["historical_accuracy"].to_numpy(np.float64), prior_accuracy, familiarity=fam_score)
+              for f in ("topics", *PERFORMANCE_SETS, "topics_p_blocked_similarity")}
     t = time.perf_counter()
-    pcands = fit_kinds(pp.model, x_perf[fit], correct[fit], pp.tree, pp.mlp, params.seed)
-    cal_auroc = {k: risk.failure_auroc(correct[cal], m.predict_proba(x_perf[cal])[:, 1]) for k, m in pcands.items()}
-    p_kind = max(cal_auroc, key=lambda k: (-1.0 if cal_auroc[k] is None else cal_auroc[k], k == "hgb"))
 
-    def calibrated(kind: str, model, X: np.ndarray, feature_set: str) -> Predictor:
-        pred = Predictor(kind, model, feat.feature_names(feature_set, n_topics), [False, True],
-                         info={"encoder_version": encoder_version})
-        pred.calibration = Calibration.fit(pp.calibration, pred.proba(X[cal])[:, 1], correct[cal])
-        return pred
+    def source_fit(source: str, feature_set: str, kind: str) -> SourceFit:
+        return fit_source(source, make_model(kind, pp.tree, pp.mlp, params.seed), x_sets[feature_set], correct,
+                          fit, pool, groups, pp.folds)
 
-    perf = calibrated(p_kind, pcands[p_kind], x_perf, "topics_p_blocked")
-    perf_sim = calibrated(p_kind, make_model(p_kind, pp.tree, pp.mlp, params.seed).fit(x_sim[fit], correct[fit]),
-                          x_sim, "topics_p_blocked_similarity")
-    x_top = feat.build("topics", topics)
-    perf_topics = calibrated(p_kind, make_model(p_kind, pp.tree, pp.mlp, params.seed).fit(x_top[fit], correct[fit]),
-                             x_top, "topics")
+    fits = {}
+    for src in (SOURCES if pp.source == "auto" else (pp.source,)):
+        for f in (PERFORMANCE_SETS if pp.features == "auto" else (pp.features,)):
+            for k in (KINDS if pp.model == "auto" else (pp.model,)):
+                try:
+                    fits[(src, f, k)] = source_fit(src, f, k)
+                except ValueError as exc:
+                    if pp.source != "auto" or src == "fit":
+                        raise
+                    log.warning("performance predictor: the %s source is skipped: %s", src, exc)
+    choose_auroc = {c: risk.failure_auroc(correct[choose], r.honest[choose]) for c, r in fits.items()}
+    p_src, p_feat, p_kind = max(choose_auroc, key=lambda c: (-1.0 if choose_auroc[c] is None else choose_auroc[c],
+                                                             c[2] == "hgb", c[1] == "topics_p_blocked", c[0] == "fit"))
+    x_perf = x_sets[p_feat]
+
+    def predictor(fitted: SourceFit, feature_set: str) -> Predictor:
+        return performance_predictor(p_kind, fitted, feature_set, n_topics, correct, calib, pp.calibration,
+                                     encoder_version)
+
+    row_fits = {"competency": fits[(p_src, p_feat, p_kind)],
+                # the text's predictor: topics + p(blocked), fitted on the classifier's training frames
+                "competency_text": fits.get(("fit", "topics_p_blocked", p_kind))
+                or source_fit("fit", "topics_p_blocked", p_kind),
+                "competency_similarity": source_fit(p_src, "topics_p_blocked_similarity", p_kind),
+                "competency_topics_only": source_fit(p_src, "topics", p_kind)}
+    row_sets = {"competency": p_feat, "competency_text": "topics_p_blocked",
+                "competency_similarity": "topics_p_blocked_similarity", "competency_topics_only": "topics"}
+    rows = {k: predictor(f, row_sets[k]) for k, f in row_fits.items()}
+    perf, perf_sim = rows["competency"], rows["competency_similarity"]
     timings["performance_fit_s"] = time.perf_counter() - t
-    log.info("performance predictor: calibrate AUROC %s → %s (%.1f s)", cal_auroc, p_kind, timings["performance_fit_s"])
+    log.info("performance predictor: choose-role AUROC %s → %s on %s from %s frames (%.1f s)", choose_auroc, p_kind,
+             p_feat, p_src, timings["performance_fit_s"])
 
     # ---- the practitioner's baselines on the same frames ----------------------------------------
     t = time.perf_counter()
@@ -271,25 +307,38 @@ def main() -> None:
     timings["confidnet_s"] = time.perf_counter() - t
     log.info("baselines: trust score %.1f s, confidnet %.1f s", timings["trust_score_s"], timings["confidnet_s"])
     expected = perf.calibrated(x_perf)
-    expected_sim = perf_sim.calibrated(x_sim)
-    scores = {"competency": expected, "competency_similarity": expected_sim,
-              "competency_topics_only": perf_topics.calibrated(x_top),
-              "msp": msp, "trust_score": trust, "confidnet": confid,
-              "knn_familiarity": frame["knn"].to_numpy(np.float64)}
-    probabilistic = {"competency", "competency_similarity", "competency_topics_only", "msp", "confidnet"}
-    perf_metrics = {"model": p_kind, "calibration": pp.calibration,
-                    "calibrate_auroc": {k: ev.r4(v) for k, v in cal_auroc.items()}}
+    expected_sim = perf_sim.calibrated(x_sets["topics_p_blocked_similarity"])
+    # ranking on each model's raw score, calibration (ECE) on its calibrated probability; both honest
+    # (out-of-fold where a model was fitted on the frame), as are the analyzer's calibrate frames below
+    scores = {k: f.honest for k, f in row_fits.items()}
+    probabilities = {k: rows[k].calibration(f.honest) for k, f in row_fits.items()}
+    scores.update({"msp": msp, "trust_score": trust, "confidnet": confid,
+                   "familiarity": fam_score, "knn_familiarity": frame["knn"].to_numpy(np.float64)})
+    probabilities.update({"msp": msp, "confidnet": confid})
+    calibrate_only = Calibration.fit(pp.calibration, scores["competency"][cal], correct[cal])
+    perf_metrics = {"model": p_kind, "features": p_feat, "source": p_src, "calibration": pp.calibration,
+                    "fitted_frames": row_fits["competency"].rows, "choose_roles": list(pp.choose_roles),
+                    "calibration_roles": list(pp.calibration_roles), "unseen_roles": list(pp.unseen_roles),
+                    "choose_auroc": {".".join(c): ev.r4(v) for c, v in choose_auroc.items()}}
     curves, reliab = [], {}
     for name in EVAL_SETS[:2] + ("holdout_and_test",):
         m = np.isin(role, ("holdout", "test")) if name == "holdout_and_test" else role == name
-        perf_metrics[name] = ev.failure_scores(correct[m], {k: v[m] for k, v in scores.items()}, probabilistic)
+        perf_metrics[name] = ev.failure_scores(correct[m], {k: v[m] for k, v in scores.items()},
+                                               {k: v[m] for k, v in probabilities.items()})
+        perf_metrics[name]["competency"]["ece_calibrate_only_map"] = ev.r4(risk.expected_calibration_error(
+            correct[m], np.clip(calibrate_only(scores["competency"][m]), 0, 1), 15))
+        for other in ("msp", "competency_text", "confidnet"):
+            for metric in ev.RANKING_METRICS:
+                key = f"competency_minus_{other}" + ("" if metric == "auroc" else f"_{metric}")
+                perf_metrics[name][key] = ev.paired_difference(correct[m], scores["competency"][m], scores[other][m],
+                                                               groups[m], metric, pp.bootstrap, seed=params.seed)
         if name == "test":
             for k, v in scores.items():
                 rc = risk.risk_coverage(correct[m], v[m])
                 rc = pd.DataFrame({"coverage": rc["coverage"], "risk": rc["risk"]})
                 step = max(1, len(rc) // 200)
                 curves.append(rc.iloc[::step].assign(score=k))
-            reliab = {k: pd.DataFrame(risk.reliability_table(correct[m], np.clip(scores[k][m], 0, 1), 15))
+            reliab = {k: pd.DataFrame(risk.reliability_table(correct[m], np.clip(probabilities[k][m], 0, 1), 15))
                       for k in ("competency", "msp", "confidnet")}
 
     # ---- the analyzer's threshold, on the calibration frames ------------------------------------
@@ -300,7 +349,8 @@ def main() -> None:
     if an.min_expected_accuracy:
         min_expected = an.min_expected_accuracy
     else:
-        min_expected, ltt = ev.choose_min_expected(expected[cal], correct[cal], familiar[cal],
+        # the honest expected accuracy of the calibrate frames (out-of-fold if the predictor saw them)
+        min_expected, ltt = ev.choose_min_expected(probabilities["competency"][cal], correct[cal], familiar[cal],
                                                    an.target_passed_accuracy, an.confidence_level,
                                                    an.candidate_thresholds)
     thresholds = Thresholds(an.min_similar, float(min_expected))
@@ -311,12 +361,13 @@ def main() -> None:
     interp = (artifacts.read_params(lift_path) or {}).get("interpreter", {})
     tnames = topic_names(lift, n_topics, interp.get("top_labels", 3), interp.get("min_lift", 1.5))
     feature_label = {f"topic_{k:02d}": (f"topic {k} ({n})" if n else f"topic {k}") for k, n in enumerate(tnames)}
-    feature_label.update({"p_blocked": "the classifier's p(blocked)"})
+    feature_label.update({"p_blocked": "the classifier's p(blocked)",
+                          "familiarity": "the familiarity score"})
     ex = params.explain
     stats = TopicExpression.fit(topics[fit], ex.n_sigma)
     rng = np.random.default_rng(params.seed)
     background = x_perf[np.sort(rng.choice(np.flatnonzero(fit), min(ex.mlp_background, int(fit.sum())), replace=False))]
-    model = CompetencyModel(s_pred, perf, "topics_p_blocked", s_feat, stats, feature_label, names_by_id, thresholds,
+    model = CompetencyModel(s_pred, perf, p_feat, s_feat, stats, feature_label, names_by_id, thresholds,
                             encoder_version, prior_accuracy, ex.top_conditions)
     model.attach_explainers(background)
     MODELS.mkdir(parents=True, exist_ok=True)
@@ -338,7 +389,7 @@ def main() -> None:
     t = time.perf_counter()
     evidence = FrameEvidence(topics, p_blocked, frame["similar_count"].to_numpy(),
                              frame["historical_accuracy"].to_numpy(np.float64), encoder_version,
-                             frame["familiar"].to_numpy(bool))
+                             frame["familiar"].to_numpy(bool), fam_score)
     assessed = assess_batch(evidence, model)
     timings["assess_all_s"] = time.perf_counter() - t
     timings["assess_ms_per_frame"] = 1000 * timings["assess_all_s"] / len(assessed)
@@ -387,7 +438,7 @@ def main() -> None:
                              "fault": int(len(pick[2]))}
 
     passed = decision == "continue normal operation"
-    metrics = {"roles": {r: int((role == r).sum()) for r in ("fit", "calibrate", "holdout", "test", "fault")},
+    metrics = {"roles": {r: int((role == r).sum()) for r in ("fit", "calibrate", "shift", "holdout", "test", "fault")},
                "strategy": strat_metrics, "performance": perf_metrics, "conditions": cond_metrics,
                "analyzer": {"min_similar": thresholds.min_similar,
                             "min_expected_accuracy": ev.r4(thresholds.min_expected_accuracy),
@@ -399,7 +450,7 @@ def main() -> None:
                             "passed": {r: {"share": ev.r4(passed[role == r].mean()),
                                            **({"accuracy": ev.r4(correct[passed & (role == r)].mean())}
                                               if (passed & (role == r)).any() else {})}
-                                       for r in ("calibrate", "holdout", "test", "fault") if (role == r).any()},
+                                       for r in ("holdout", "test", "fault") if (role == r).any()},
                             "override_share": {r: ev.r4((decision[role == r] != "continue normal operation").mean())
                                                for r in ("holdout", "test", "fault")}},
                "triage": triage}

@@ -141,6 +141,21 @@ def aurc(correct, confidence) -> float:
     return float(np.dot(sizes, curve["risk"]) / curve["n_accepted"][-1])
 
 
+def augrc(correct, confidence) -> float:
+    """Area under the generalized risk–coverage curve (Traub et al. 2024): the mean over the n coverage
+    steps k/n of the *joint* risk, errors among the k most confident rows / n (the share of all rows that
+    are accepted and wrong), so the most confident few rows weigh no more than their share.
+
+    AUGRC = (1/n) Σ_{k=1..n} errors(k)/n with a tie group accepted whole (each of its rows takes the
+    errors at the group's end, as in :func:`aurc`). Lower is better; a constant score gives the error
+    rate, a perfect ranking e²/2 with e the error rate (up to O(1/n)).
+    """
+    curve = risk_coverage(correct, confidence)
+    n = curve["n_accepted"][-1]
+    sizes = np.diff(curve["n_accepted"], prepend=0)
+    return float(np.dot(sizes, curve["n_errors"]) / (n * n))
+
+
 def optimal_aurc(correct) -> float:
     """The smallest AURC any confidence score can reach on these rows (Geifman et al. 2019's AURC of κ*).
 

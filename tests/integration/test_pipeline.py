@@ -230,7 +230,8 @@ def check_cluster_and_predict_artifacts(root: Path, k_topics: int, width: int) -
     matrix = topic_matrix(topics)
     for i in (0, len(a) - 1):
         got = assess(FrameEvidence(matrix[i], rec.column("p_blocked")[i].as_py(), int(fam["similar_count"][i]),
-                                   fam["historical_accuracy"][i], model.encoder_version), model)
+                                   fam["historical_accuracy"][i], model.encoder_version, bool(fam["familiar"][i]),
+                                   float(fam["familiarity"][i])), model)
         assert got.decision == a["decision"][i]
         assert got.expected_accuracy == pytest.approx(float(a["expected_accuracy"][i]), abs=1e-6)
         assert got.strategy == a["predicted_strategy"][i]

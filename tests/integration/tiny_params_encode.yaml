@@ -22,6 +22,7 @@ encode:
     novelty:
       image_stats_components: 5
       max_fit_rows: 50
+      bootstrap: 20
     interpreter:
       min_support: 1
     consistency:

@@ -34,6 +34,8 @@ predict:
       mlp:
         hidden: [8]
         epochs: 3
+      folds: 2
+      bootstrap: 20
     baselines:
       trust_k: 2
       trust_pca: 4

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 import pandas as pd
 import pyarrow as pa
 import pytest
@@ -70,7 +71,10 @@ def test_introspect_tables_metrics_and_figures(tmp_path):
     probe = ProbeRows(np.concatenate([inputs_by_game[g] for g in probe_ids]),
                       np.concatenate([acts[g][1] for g in probe_ids]).astype(np.float32),
                       np.concatenate([np.full(len(acts[g][1]), g) for g in probe_ids]))
-    res = introspect(b, a, games, tracks, ids, curves, params, inputs, probe)
+    # one BLAS/OpenMP thread: the planted separability sits near its bound (knn accuracy ~0.70 against
+    # 0.5 + 0.2) and the last float bits of a 2-thread run tipped it under on some machines
+    with threadpool_limits(1):
+        res = introspect(b, a, games, tracks, ids, curves, params, inputs, probe)
     s, summary = res.strategies, res.summary
     assert s.columns.tolist() == STRATEGIES_SCHEMA.arrow.names and len(s) == 40
     artifacts.write(pa.Table.from_pandas(s, preserve_index=False), "c/s", STRATEGIES_SCHEMA, root=tmp_path)

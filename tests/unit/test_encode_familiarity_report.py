@@ -61,3 +61,18 @@ def test_ablation_removes_exactly_one_chosen_channel_at_a_time():
     assert list(t.index) == ["chosen", "without_a", "without_b", "only_a", "only_b", "only_c"]
     assert t.loc["without_a", "channels"] == "b" and t.loc["without_b", "channels"] == "a"
     assert t.loc["chosen", "test_vs_holdout"] == 1.0 and t.loc["without_a", "test_vs_holdout"] == 0.5
+
+
+def test_paired_against_baselines_resamples_paths_of_the_report_tasks():
+    meta = _meta()
+    rng = np.random.default_rng(0)
+    inside = meta["role"].isin(["holdout", "calibrate"]).to_numpy()
+    fam = np.where(inside, 0.0, -5.0) + rng.random(len(meta))          # separates the worlds
+    scores = {"familiarity": fam, "msp": rng.random(len(meta)), "same": fam.copy(), "channel_x": fam}
+    out = report.paired_against_baselines(scores, meta, ("msp", "same", "missing"), n_boot=50, seed=0)
+    assert set(out) == {"test_vs_holdout", "fault_vs_holdout", "test_own_ground_vs_holdout"}
+    d = out["test_vs_holdout"]["msp"]
+    assert d["groups"] == 4 and d["mean"] > 0                          # 2 holdout + 2 test paths
+    assert out["test_vs_holdout"]["same"] == {**out["test_vs_holdout"]["same"], "mean": 0.0, "ci_low": 0.0,
+                                              "ci_high": 0.0}
+    assert "missing" not in out["test_vs_holdout"]

@@ -2,11 +2,13 @@
 from dataclasses import replace as dataclasses_replace
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pandas as pd
 import pytest
+from scipy import sparse
 
-from stages.encode import novelty
+from stages.encode import novelty, ood_scores
 from stages.encode.experience import fit_novelty
 from stages.params import EncodeObstacleParams, NoveltyParams
 
@@ -43,9 +45,16 @@ def test_p_values_count_the_calibrate_frames_at_least_as_novel():
     np.testing.assert_allclose(m.combine(both, ("a", "b"), "fisher"), np.log([0.1, 0.09]))
 
 
+def _colours(n, rng, shift):
+    """Pixel counts over 40 colour bins: in-distribution frames use the first 30, shifted ones the rest too."""
+    p = np.r_[np.ones(30), np.full(10, shift)]
+    return rng.multinomial(200, p / p.sum(), size=n)
+
+
 def _inputs(n, rng, shift=0.0):
     return novelty.NoveltyInputs(rng.random((n, 9 * 131)).astype(np.float32) + shift, rng.normal(size=(n, 7)) + shift,
-                                 rng.normal(size=(n, 2)), rng.random(n), rng.random(n) + shift)
+                                 rng.normal(size=(n, 2)), rng.random(n), rng.random(n) + shift,
+                                 None, _colours(n, rng, shift))
 
 
 def _table(rng):
@@ -58,7 +67,8 @@ def _table(rng):
         xs.append(_inputs(n, rng, shift))
         meta.append(pd.DataFrame({"role": role, "fault": role.startswith("fault")}, index=range(n)))
     x = novelty.NoveltyInputs(*(np.concatenate([getattr(p, f) for p in xs]) for f in
-                                ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")))
+                                ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")), None,
+                              sparse.csr_matrix(np.concatenate([p.colour_hist for p in xs])))
     return x, pd.concat(meta, ignore_index=True)
 
 
@@ -69,6 +79,7 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
     enc = SimpleNamespace(far=(1.0, 1.0))
     model, table, _ = fit_novelty(x, meta, enc, params)
     assert model.channels and table
+    assert "colour_rarity" in model.models       # the new channel is fitted, and the leak check below covers it
     fam = model.familiarity(x)
     role = meta["role"].to_numpy()
     assert fam[role == "fault_holdout"].mean() < fam[role == "holdout"].mean()
@@ -80,7 +91,9 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
     report = np.isin(role, ("holdout", "test", "fault_holdout", "fault_test"))
     poisoned = novelty.NoveltyInputs(*(np.where(report.reshape(-1, *[1] * (getattr(x, f).ndim - 1)),
                                                 getattr(x, f) * -50 + 7, getattr(x, f))
-                                       for f in ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")))
+                                       for f in ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")),
+                                     None, sparse.csr_matrix(np.where(report[:, None], x.colour_hist.toarray()[::-1] * 3,
+                                                                      x.colour_hist.toarray())))
     again, table2, _ = fit_novelty(poisoned, meta, enc, params)
     assert again.channels == model.channels and again.rule == model.rule and again.threshold == model.threshold
     for k in model.reference:
@@ -203,3 +216,52 @@ def test_baselines_fit_on_fit_rows_only():
     b, _ = score_baselines(poisoned, p, blocked, fit, groups, head, params, {})
     for name in a:
         np.testing.assert_allclose(a[name][fit], b[name][fit], rtol=1e-6, err_msg=name)
+
+
+def test_colour_histograms_count_each_pixels_fine_hsv_bin():
+    rng = np.random.default_rng(3)
+    images = rng.integers(0, 256, size=(5, 8, 6, 3), dtype=np.uint8)
+    bins = (45, 16, 16)
+    hist = ood_scores.colour_histograms(images, bins, chunk_size=2)
+    assert hist.shape == (5, 45 * 16 * 16)
+    for i, im in enumerate(images):
+        hsv = cv2.cvtColor(im, cv2.COLOR_RGB2HSV).reshape(-1, 3).astype(int)
+        code = ((np.minimum(hsv[:, 0] * 45 // 180, 44) * 16 + hsv[:, 1] * 16 // 256) * 16 + hsv[:, 2] * 16 // 256)
+        np.testing.assert_array_equal(hist[i].toarray().ravel(), np.bincount(code, minlength=45 * 16 * 16))
+    with pytest.raises(ValueError, match="bins must be three ints"):
+        ood_scores.colour_histograms(images, (45, 16))
+
+
+def test_colour_rarity_is_numpys_inverted_cdf_quantile_of_pixel_surprisal():
+    rng = np.random.default_rng(4)
+    fit = rng.integers(0, 120, size=(40, 16, 16, 3), dtype=np.uint8)          # dark, dull colours only
+    bins = (18, 8, 8)
+    model = novelty.ColourRarity(quantile=0.99).fit(ood_scores.colour_histograms(fit, bins))
+    probe = fit[:3].copy()
+    probe[1, :3, :3] = (250, 10, 240)                # a few pixels of a colour no fit frame had
+    scores = model.score(ood_scores.colour_histograms(probe, bins))
+    for i, im in enumerate(probe):
+        per_pixel = model.surprisal_[ood_scores.hsv_codes(im[None], bins)[0]]
+        assert scores[i] == pytest.approx(np.quantile(per_pixel, 0.99, method="inverted_cdf"))
+    assert scores[1] > scores[0] and scores[1] > scores[2]
+    with pytest.raises(ValueError, match="another colour_bins"):
+        model.score(ood_scores.colour_histograms(probe, (9, 8, 8)))
+
+
+def test_select_channels_drops_an_early_pick_that_later_ones_make_redundant():
+    # "a" is best alone (moderately novel on both out-of-distribution sets), "b" sees only the first
+    # set and "c" only the second, each sharply: forward selection goes a, a+b, a+b+c; the floating
+    # step then finds b+c better without "a" (one more channel of calibrate noise under min_p).
+    rng = np.random.default_rng(5)
+    n = 2000
+    cal = {k: rng.random(n) for k in "abc"}
+    strong, moderate = 0.01, 0.35       # the novel frames' p-values are uniform on (0, this)
+
+    def shifted(scale):
+        return {k: rng.random(n) * v for k, v in scale.items()}
+    out = [shifted({"a": moderate, "b": strong, "c": 1.0}), shifted({"a": moderate, "b": 1.0, "c": strong})]
+    m = novelty.NoveltyModel(grid=(1, 1), per_cell=131, orb_far=1, colour_far=1)
+    chosen, rule, table = novelty.select_channels(m, cal, out, ("a", "b", "c"), ("min_p",), 1e-4, True)
+    tried = [row["channels"] for row in table]
+    assert tried[:3] == ["a", "b", "c"] and "a+b+c" in tried        # a first, then all three
+    assert set(chosen) == {"b", "c"}

@@ -3,7 +3,8 @@ import numpy as np
 import pytest
 from scipy.spatial.distance import cdist
 
-from stages.predict.risk import (aurc, coverage_at_risk, excess_aurc, expected_calibration_error, failure_auroc,
+from stages.predict.evaluation import paired_difference
+from stages.predict.risk import (augrc, aurc, coverage_at_risk, excess_aurc, expected_calibration_error, failure_auroc,
                                  optimal_aurc, reliability_table, risk_at_coverage, risk_coverage)
 from stages.predict.trust import TrustScore
 
@@ -34,6 +35,44 @@ def test_ties_are_accepted_together():
     # AURC = (0 + 1/3 + 1/3 + 1/2) / 4 = 7/24, whichever order the tied rows come in.
     assert aurc(RIGHT, conf) == pytest.approx(7 / 24)
     assert aurc(RIGHT[[0, 2, 1, 3]], conf[[0, 2, 1, 3]]) == pytest.approx(7 / 24)
+
+
+def test_augrc_worked_example_and_ties():
+    # Errors among the top k = 1..4: 0, 1, 1, 2 -> joint risks /4; AUGRC = (0 + 1 + 1 + 2) / 16.
+    assert augrc(RIGHT, CONF) == pytest.approx(0.25)
+    # Without ties it is (1/n) Σ_k (k/n) · risk(k), Traub et al.'s coverage-weighted selective risk.
+    curve = risk_coverage(RIGHT, CONF)
+    assert augrc(RIGHT, CONF) == pytest.approx(np.mean(curve["coverage"] * curve["risk"]))
+    # The tied 0.8 pair is accepted whole: both rows take 1 error; the order within the tie does not matter.
+    conf = np.array([0.9, 0.8, 0.8, 0.6])
+    assert augrc(RIGHT, conf) == pytest.approx((0 + 1 + 1 + 2) / 16)
+    assert augrc(RIGHT[[0, 2, 1, 3]], conf[[0, 2, 1, 3]]) == pytest.approx(0.25)
+    # A constant score is one group: the error rate; the best ranking of 2 errors in 5 rows: (1 + 2) / 25.
+    right = np.array([1, 1, 1, 0, 0])
+    assert augrc(right, np.full(5, 0.3)) == pytest.approx(0.4)
+    assert augrc(right, np.array([5.0, 4.0, 3.0, 2.0, 1.0])) == pytest.approx(3 / 25)
+
+
+def test_paired_difference_resamples_whole_paths():
+    rng = np.random.default_rng(0)
+    groups = np.repeat(np.arange(40), 10)
+    right = rng.random(400) < 0.8
+    good = right + rng.normal(0, 0.5, 400)            # ranks failures well
+    noise = rng.random(400)                            # does not
+    same = paired_difference(right, good, good, groups, "auroc", n_boot=50)
+    assert same["mean"] == 0 and same["ci_low"] == 0 and same["ci_high"] == 0
+    d = paired_difference(right, good, noise, groups, "auroc", n_boot=200)
+    assert d["groups"] == 40 and d["n_boot"] + d["skipped"] == 200
+    assert 0 < d["ci_low"] <= d["mean"] <= d["ci_high"]
+    # lower AURC is better: the good score's difference is negative, its interval too
+    assert paired_difference(right, good, noise, groups, "aurc", n_boot=200)["ci_high"] < 0
+    # one path only: every resample is the same rows, the interval collapses onto the difference
+    one = paired_difference(right, good, noise, np.zeros(400), "augrc", n_boot=20)
+    assert one["ci_low"] == one["ci_high"] == one["mean"]
+    with pytest.raises(ValueError, match="metric must be one of"):
+        paired_difference(right, good, noise, groups, "ece")
+    with pytest.raises(ValueError, match="must be the same 1-D rows"):
+        paired_difference(right, good, noise[:-1], groups)
 
 
 def test_constant_confidence_is_one_group():

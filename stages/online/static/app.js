@@ -169,6 +169,7 @@ function clearResult() {
   }
   fill("#statements", el("li", { class: "muted", text: "—" }));
   fill("#timings");
+  fill("#artifacts");
 }
 
 function render(a, meta) {
@@ -181,6 +182,7 @@ function render(a, meta) {
   renderConditions(a);
   fill("#statements", (a.statements || []).map((s) => el("li", { text: s })));
   renderTimings(a.timings_ms || {});
+  renderArtifacts(a.artifacts || {});
 }
 
 function renderDecision(a) {
@@ -290,6 +292,12 @@ function renderTimings(t) {
   const parts = TIMING_KEYS.filter((k) => t[k] !== undefined)
     .map((k) => el("span", { class: k === "total" ? "t total" : "t" }, `${k} `, el("b", { text: `${Number(t[k]).toFixed(1)} ms` })));
   fill("#timings", parts.length ? ["Timings per frame: ", parts] : []);
+}
+
+/* which artifacts made this assessment: each DVC hash was checked against dvc.lock before loading */
+function renderArtifacts(h) {
+  const parts = Object.entries(h).map(([k, v]) => el("span", { class: "t" }, `${k} `, el("code", { text: String(v) })));
+  fill("#artifacts", parts.length ? ["Artifacts (DVC hashes): ", parts] : []);
 }
 
 /* -- input: drop zone, file picker -------------------------------------------------------- */

@@ -19,6 +19,7 @@ async function play(event) {
   $("p-before").textContent = pct(body.p_capture_before);
   $("supervisor").textContent = body.supervisor;
   $("aborted").textContent = body.aborted ? "would abort" : "continue";
+  $("artifacts").textContent = Object.entries(body.artifacts || {}).map(([k, v]) => `${k} ${v}`).join(" · ");
   $("checks").replaceChildren(...body.checks.map((c) => {
     const tr = document.createElement("tr");
     for (const v of [c.t, pct(c.p_capture), c.strategy || "—", c.commitment.toFixed(0)]) {
