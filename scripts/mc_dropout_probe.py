@@ -41,7 +41,7 @@ def mc_passes(model, images: torch.Tensor, passes: int, seed: int, batch: int = 
 
 
 def _entropy(q: np.ndarray) -> np.ndarray:
-    q = np.clip(q, 1e-12, 1 - 1e-12)
+    q = np.clip(np.asarray(q, np.float64), 1e-12, 1 - 1e-12)     # float32 would round 1 − 1e-12 to 1
     return -(q * np.log(q) + (1 - q) * np.log(1 - q))
 
 
