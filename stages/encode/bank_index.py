@@ -232,6 +232,15 @@ def _tile_totals(order, correct, strategies, n_strategies, tile, n_tiles):
     return csum, strat
 
 
+@numba.njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _bound(base, ptr, topic, value, p, i):
+    """Block ``i``'s score bound: its base plus the query's weights on its sparse bound entries."""
+    acc = base[i]
+    for c in range(ptr[i], ptr[i + 1]):
+        acc += p[topic[c]] * value[c]
+    return acc
+
+
 @numba.njit(cache=True, nogil=True, inline="always")
 def _heap_push(heap, size, k, value):
     """Keep the k largest values in a min-heap; returns the new size."""
@@ -315,24 +324,18 @@ def _scan(tiles, tile, tiles_per_group, tile_csum, tile_strat, p, qgroup,
         if ub[sec] + delta <= cut:
             break                                   # every later section is bounded lower still
         for g in range(sec * groups_per_section, min(n_groups, (sec + 1) * groups_per_section)):
-            acc = group_zmax[g]
-            for c in range(gb_ptr[g], gb_ptr[g + 1]):
-                acc += p[gb_topic[c]] * gb_value[c]
+            acc = _bound(group_zmax, gb_ptr, gb_topic, gb_value, p, g)
             if acc + delta <= cut:
                 continue
             for ti in range(g * tiles_per_group, min(n_tiles, (g + 1) * tiles_per_group)):
-                acc = tile_zmax[ti]
-                for c in range(tb_ptr[ti], tb_ptr[ti + 1]):
-                    acc += p[tb_topic[c]] * tb_value[c]
+                acc = _bound(tile_zmax, tb_ptr, tb_topic, tb_value, p, ti)
                 if acc + delta <= cut:
                     continue
                 r0 = ti * tile
                 m = min(tile, n - r0)
                 if (totals and n_heap == k and acc + delta <= heap[0] - 2.0 * delta
                         and not (qgroup >= 0 and tile_gmin[ti] <= qgroup and qgroup <= tile_gmax[ti])):
-                    low = tile_zmin[ti]
-                    for c in range(tl_ptr[ti], tl_ptr[ti + 1]):
-                        low += p[tl_topic[c]] * tl_value[c]
+                    low = _bound(tile_zmin, tl_ptr, tl_topic, tl_value, p, ti)
                     if low > sure:
                         whole[0] += m
                         whole[1] += tile_csum[ti]
