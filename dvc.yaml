@@ -258,6 +258,27 @@ stages:
       - plots/cluster_obstacles:
           cache: false
 
+  encode_index:
+    cmd: python -m stages.encode.index
+    deps:
+      - data/cluster/obstacle_memory_bank.parquet
+      - stages/encode/index.py
+      - stages/encode/bank_index.py
+      - stages/encode/similarity.py
+      - stages/encode/bank.py
+      - stages/record/recording.py
+      - stages/simulate/frames.py
+      - stages/simulate/camera.py
+      - stages/simulate/world.py
+      - stages/simulate/lidar.py
+      - stages/simulate/labels.py
+      - stages/artifacts.py
+    outs:
+      - data/encode/obstacle_bank_index.npz
+    metrics:
+      - metrics/encode_index.json:
+          cache: false
+
   predict_obstacles:
     cmd: python -m stages.predict.obstacles
     deps:

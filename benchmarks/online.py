@@ -1,18 +1,21 @@
 """Benchmark of the online competency assessment at the default params (prints figures; asserts nothing).
 
 * latency per component, one frame at a time on one core: classifier forward, encoder (ORB + words,
-  HDP inference), similarity, predictors (strategy + performance probability), SHAP (both),
+  HDP inference), similarity, familiarity (the novelty channels), predictors (strategy + performance probability), SHAP (both),
   statements + analyzer, and the competency assessment's total (everything but the classifier);
   p50 and p99 over ``--frames`` frames against 1k, 10k and 100k stored experiences (the stage's bank,
   subsampled, or replicated with seeded jitter renormalised per block past its own size);
-* requests/s of the real service (``caml serve --workers 2``) under 8 concurrent clients;
+* the real service (``caml serve``) per worker count, ``--max-batch`` (1: one frame at a time; 16:
+  the dynamic batcher) and stored experiences (100k, 1 M: ``--synthetic-bank``): closed-loop
+  requests/s with p50 / p99 at 1, 8 and 50 clients, and open-loop p50 / p99 at 25, 50 and 75
+  Poisson arrivals per second (``--write``: the table to plots/benchmarks/online_throughput.csv);
 * ``--parity``: the online assessment of every recorded frame against the offline stages' outputs.
 
 The components are the very functions :class:`stages.online.assessor.OnlineAssessor` and
 :func:`stages.predict.assess.assess_batch` call, in their order. Uses the pipeline's artifacts under
 ``--root`` (``dvc repro predict_obstacles`` first); waits for them while they are being regenerated.
 
-    python -m benchmarks.online [--frames 300] [--service-seconds 20] [--parity]
+    python -m benchmarks.online [--frames 300] [--service-seconds 20] [--parity] [--write]
 """
 from __future__ import annotations
 
@@ -32,7 +35,9 @@ import pyarrow.parquet as pq  # noqa: E402
 import torch  # noqa: E402
 from threadpoolctl import threadpool_limits  # noqa: E402
 
+from stages import artifacts  # noqa: E402
 from stages.encode import similarity  # noqa: E402
+from stages.encode.bank import synthetic_layouts  # noqa: E402
 from stages.encode.bank import topic_matrix  # noqa: E402
 from stages.online.assessor import OnlineAssessor, decode_image  # noqa: E402
 from stages.predict import assess, features  # noqa: E402
@@ -42,9 +47,10 @@ FRAMES = Path("data/simulate/obstacle_frames.parquet")
 ASSESSMENTS = Path("data/predict/obstacle_assessments.parquet")
 TOPICS = Path("data/encode/obstacle_topics.parquet")
 BANK_SIZES = (1_000, 10_000, 100_000)
-COMPONENTS = ("classifier", "orb_words", "hdp", "similarity", "predictors", "shap", "statements")
+COMPONENTS = ("classifier", "orb_words", "hdp", "similarity", "familiarity", "predictors", "shap", "statements")
 LABELS = {"classifier": "classifier forward", "orb_words": "encoder: ORB + words", "hdp": "encoder: HDP inference",
-          "similarity": "similarity", "predictors": "predictors (strategy + performance)",
+          "similarity": "similarity", "familiarity": "familiarity (novelty channels)",
+          "predictors": "predictors (strategy + performance)",
           "shap": "SHAP (both)", "statements": "statements + analyzer",
           "total": "**competency assessment** (all but the classifier)"}
 
@@ -72,57 +78,51 @@ def sample_frames(root: Path, n: int, size: int, seed: int = 1) -> list[np.ndarr
 
 def bank_of_size(base: np.ndarray, correct: np.ndarray, strategy: np.ndarray, size: int, a: OnlineAssessor,
                  seed: int = 0) -> tuple[similarity.Bank, np.ndarray, np.ndarray]:
-    """``size`` stored layouts: a seeded subset of the stage's bank, or its replicas with ±10 % jitter
-    renormalised per block (the first copy exact), and the stored outcomes and strategies."""
-    rng = np.random.default_rng(seed)
-    n = len(base)
-    if size <= n:
-        idx = np.sort(rng.choice(n, size, replace=False))
-        layout, ok, strat = base[idx], correct[idx], strategy[idx]
-    else:
-        reps = int(np.ceil(size / n))
-        layout = np.concatenate([base] * reps)[:size].copy()
-        layout[n:] *= rng.uniform(0.9, 1.1, layout[n:].shape)
-        blocks = layout.reshape(size, a.encoder.blocks, -1)
-        layout = (blocks / blocks.sum(axis=2, keepdims=True)).reshape(size, -1)
-        ok, strat = np.resize(correct, size), np.resize(strategy, size)
-    return similarity.Bank.from_topics(layout, a.eps, None, a.encoder.blocks, a.floor), ok, strat
+    """``size`` stored layouts drawn from the stage's bank (:func:`stages.encode.bank.synthetic_layouts`,
+    as ``caml serve --synthetic-bank``), and the stored outcomes and strategies."""
+    layout, src = synthetic_layouts(base, size, a.encoder.blocks, seed)
+    return similarity.Bank.from_topics(layout, a.eps, None, a.encoder.blocks, a.floor), correct[src], strategy[src]
 
 
 # -- latency -----------------------------------------------------------------------------------
 def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: np.ndarray,
                strat: np.ndarray) -> tuple[dict, str]:
-    """One frame through the assessor's steps, each timed (seconds); returns the times and the decision."""
+    """One frame through the assessor's steps (those of :meth:`OnlineAssessor._assess` and
+    :func:`stages.predict.assess.assess_batch`), each timed (seconds); returns the times and the decision."""
     model = a.model
     t = {}
     t0 = time.perf_counter()
-    p_blocked, _ = a.classify(image[None])
+    p_blocked, cnn_features = a.classify(image[None])
     t1 = time.perf_counter()
-    doc = a.encoder.front_end.tokens(image)
+    words = a.encoder.front_end.transform_with_distances([image])
     t2 = time.perf_counter()
-    layout = a.encoder.layout([doc]).astype(np.float32).astype(np.float64)
+    layout = a.encoder.layout(words[0]).astype(np.float32).astype(np.float64)
     topics = a.encoder.frame_topics(layout).astype(np.float32).astype(np.float64)   # as OnlineAssessor.encode
     t3 = time.perf_counter()
     fam = similarity.familiarity(layout, bank, ok, a.threshold, None, strategies=strat,
                                  n_strategies=a.n_strategies, kth=a.kth)
     t4 = time.perf_counter()
+    familiarity, _ = a.familiarity(image[None], layout, words, fam.kth_kl, cnn_features)
+    novel_ok = bool(familiarity[0] >= a.novelty.threshold)
+    t5 = time.perf_counter()
     p = p_blocked.astype(np.float64)
     xs = features.build(model.strategy_features, topics, p, n_topics=model.n_topics)
     xp = features.build(model.performance_features, topics, p, fam.similar_count, fam.historical_accuracy,
-                        model.prior_accuracy, n_topics=model.n_topics)
+                        model.prior_accuracy, n_topics=model.n_topics,
+                        familiarity=familiarity.astype(np.float32).astype(np.float64))
     sp = model.strategy.proba(xs)
     s_idx = np.argmax(sp, axis=1)
     strategy = int(np.asarray(model.strategy.classes)[s_idx][0])
     expected = float(model.performance.calibrated(xp)[0])
-    t5 = time.perf_counter()
+    t6 = time.perf_counter()
     shap_s = model.strategy_explainer.values(xs, s_idx)
     shap_p = model.performance_explainer.values(xp)
-    t6 = time.perf_counter()
+    t7 = time.perf_counter()
     expr_t = model.topic_stats.levels(topics)
     expr_s, expr_p = (np.hstack([expr_t, np.zeros((1, w - topics.shape[1]), np.int8)]) for w in (xs.shape[1], xp.shape[1]))
     th = model.thresholds
     count, hist = int(fam.similar_count[0]), float(fam.historical_accuracy[0])
-    familiar = count >= th.min_similar
+    familiar = count >= th.min_similar and novel_ok
     decision, reasons = assess.decide(familiar, expected, th)
     d = {"familiar": familiar, "similar_count": count, "historical_accuracy": hist if np.isfinite(hist) else None,
          "expected_accuracy": expected, "suitable": expected >= th.min_expected_accuracy, "strategy": strategy,
@@ -133,10 +133,11 @@ def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: 
                                                  model.topic_names, model.top_conditions)),
          "decision": decision, "reasons": reasons}
     assess.statements(d, th)
-    t7 = time.perf_counter()
-    for k, (lo, hi) in zip(COMPONENTS, [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5), (t5, t6), (t6, t7)]):
+    t8 = time.perf_counter()
+    for k, (lo, hi) in zip(COMPONENTS, [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5), (t5, t6), (t6, t7),
+                                        (t7, t8)]):
         t[k] = hi - lo
-    t["total"] = t7 - t1
+    t["total"] = t8 - t1
     return t, decision
 
 
@@ -156,7 +157,7 @@ def bench_latency(a: OnlineAssessor, images: list[np.ndarray]) -> dict[int, dict
 
 def check_faithful(a: OnlineAssessor, images: list[np.ndarray], n: int = 20) -> int:
     """Frames (of the first ``n``) whose timed decision differs from ``assess_images`` on the stage's bank."""
-    bank, ok, strat = a.bank, a.bank_correct, a.bank_strategy
+    bank, ok, strat = bank_of_size(a._base_layout, a._base_correct, a._base_strategy, len(a._base_layout), a)
     return sum(assess_one(a, im, bank, ok, strat)[1] != a.assess_images(im[None])[0]["decision"] for im in images[:n])
 
 
@@ -174,40 +175,119 @@ def latency_table(res: dict[int, dict[str, np.ndarray]], n_frames: int) -> str:
 
 
 # -- the service -------------------------------------------------------------------------------
-def bench_service(root: Path, store: Path, pngs: list[bytes], workers: int, clients: int, seconds: float) -> str:
+THROUGHPUT_CSV = Path("plots/benchmarks/online_throughput.csv")
+
+
+def _post(client, png: bytes) -> bool:
+    import httpx
+
+    try:
+        return client.post("/assess", files={"image": ("f.png", png, "image/png")}).status_code == 200
+    except httpx.HTTPError:
+        return False
+
+
+def closed_loop(url: str, pngs: list[bytes], clients: int, seconds: float) -> dict:
+    """``clients`` threads, each sending its next request when the last is answered."""
+    import httpx
+
+    lat, err = [], []
+    lock = threading.Lock()
+    end = time.monotonic() + seconds
+
+    def run(seed: int) -> None:
+        rng = np.random.default_rng(seed)
+        with httpx.Client(base_url=url, timeout=120) as c:
+            while time.monotonic() < end:
+                tic = time.perf_counter()
+                ok = _post(c, pngs[int(rng.integers(len(pngs)))])
+                with lock:
+                    (lat if ok else err).append(time.perf_counter() - tic)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(clients)]
+    tic = time.perf_counter()
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    return _row(lat, err, time.perf_counter() - tic)
+
+
+def open_loop(url: str, pngs: list[bytes], rate: float, seconds: float, senders: int = 64) -> dict:
+    """Poisson arrivals at ``rate`` requests/s whatever the answers do; latency counted from each
+    request's scheduled arrival, so time spent queued behind a slow server counts (no coordinated
+    omission)."""
+    import httpx
+
+    rng = np.random.default_rng(0)
+    arrivals = np.cumsum(rng.exponential(1.0 / rate, int(rate * seconds * 1.5) + 1))
+    arrivals = arrivals[arrivals < seconds]
+    lat, err = [], []
+    lock = threading.Lock()
+    nxt = iter(range(len(arrivals)))
+    t0 = time.perf_counter() + 0.2
+
+    def run(seed: int) -> None:
+        with httpx.Client(base_url=url, timeout=120) as c:
+            while True:
+                with lock:
+                    i = next(nxt, None)
+                if i is None:
+                    return
+                due = t0 + arrivals[i]
+                time.sleep(max(0.0, due - time.perf_counter()))
+                ok = _post(c, pngs[i % len(pngs)])
+                with lock:
+                    (lat if ok else err).append(time.perf_counter() - due)
+
+    threads = [threading.Thread(target=run, args=(i,)) for i in range(senders)]
+    for th in threads:
+        th.start()
+    for th in threads:
+        th.join()
+    return _row(lat, err, time.perf_counter() - t0)
+
+
+def _row(lat: list, err: list, wall: float) -> dict:
+    ms = 1e3 * np.asarray(lat) if lat else np.full(1, np.nan)
+    return {"requests_per_s": round(len(lat) / wall, 1), "ok": len(lat), "errors": len(err),
+            "p50_ms": round(float(np.percentile(ms, 50)), 1), "p99_ms": round(float(np.percentile(ms, 99)), 1)}
+
+
+def bench_service(root: Path, store: Path, pngs: list[bytes], workers: int, max_batch: int, max_wait_ms: float,
+                  bank: int | None, clients: tuple[int, ...], rates: tuple[float, ...], seconds: float) -> list[dict]:
+    """One ``caml serve`` (``workers``, ``--max-batch``, ``--max-wait-ms``, ``--synthetic-bank``), then
+    each closed-loop client count and each open-loop rate in turn."""
     import httpx
 
     from tests.integration.test_service import serve   # the real server on a free port, always killed
 
-    with serve(root, store, workers) as (url, _):
-        def run(duration: float, lat: list, err: list, seed: int) -> None:
-            rng = np.random.default_rng(seed)
-            end = time.monotonic() + duration
-            with httpx.Client(base_url=url, timeout=120) as c:
-                while time.monotonic() < end:
-                    tic = time.perf_counter()
-                    try:
-                        r = c.post("/assess", files={"image": ("f.png", pngs[int(rng.integers(len(pngs)))], "image/png")})
-                        (lat if r.status_code == 200 else err).append(time.perf_counter() - tic)
-                    except httpx.HTTPError:
-                        err.append(time.perf_counter() - tic)
+    extra = ("--max-batch", str(max_batch), "--max-wait-ms", str(max_wait_ms))
+    extra += () if bank is None else ("--synthetic-bank", str(bank))
+    rows = []
+    with serve(root, store, workers, extra, startup_s=900) as (url, _):
+        stored = httpx.get(url + "/health").json()["stored_experiences"]
+        closed_loop(url, pngs, max(clients), 5.0)      # warm-up: every worker loaded and past its first requests
+        conf = {"workers": workers, "max_batch": max_batch, "max_wait_ms": max_wait_ms, "stored": stored}
+        for n in clients:
+            rows.append({**conf, "load": "closed", "clients": n, "rate": None,
+                         **closed_loop(url, pngs, n, seconds)})
+            print(f"  {rows[-1]}", file=sys.stderr)
+        for r in rates:
+            rows.append({**conf, "load": "open", "clients": None, "rate": r, **open_loop(url, pngs, r, seconds)})
+            print(f"  {rows[-1]}", file=sys.stderr)
+    return rows
 
-        def phase(duration: float) -> tuple[list, list, float]:
-            lat, err = [], []
-            threads = [threading.Thread(target=run, args=(duration, lat, err, i)) for i in range(clients)]
-            tic = time.perf_counter()
-            for th in threads:
-                th.start()
-            for th in threads:
-                th.join()
-            return lat, err, time.perf_counter() - tic
 
-        phase(5.0)   # warm-up: every worker loaded and past its first requests
-        lat, err, wall = phase(seconds)
-        ms = 1e3 * np.asarray(lat) if lat else np.zeros(1)
-        return (f"service, `caml serve --workers {workers}`, {clients} concurrent clients, {wall:.1f} s: "
-                f"{len(lat) / wall:.1f} requests/s (POST /assess, all 200: {len(lat)}, errors: {len(err)}), "
-                f"latency p50 {np.percentile(ms, 50):.1f} ms, p99 {np.percentile(ms, 99):.1f} ms")
+def throughput_table(rows: list[dict]) -> str:
+    df = pd.DataFrame(rows)
+    df["load"] = np.where(df["load"] == "closed", df["clients"].map(lambda c: f"closed, {c:.0f} clients"),
+                          df["rate"].map(lambda r: f"open, {r:.0f}/s"))
+    lines = ["| workers | max batch | stored | load | requests/s | p50 ms | p99 ms | errors |", "|---" * 8 + "|"]
+    for r in df.itertuples():
+        lines.append(f"| {r.workers} | {r.max_batch} | {r.stored:,} | {r.load} | {r.requests_per_s} | "
+                     f"{r.p50_ms} | {r.p99_ms} | {r.errors} |")
+    return "\n".join(lines)
 
 
 # -- parity ------------------------------------------------------------------------------------
@@ -251,8 +331,15 @@ def main() -> None:
     ap.add_argument("--root", type=Path, default=Path("."))
     ap.add_argument("--frames", type=int, default=300, help="frames for the latency table (default 300)")
     ap.add_argument("--service-seconds", type=float, default=20.0, help="0: skip the service benchmark")
-    ap.add_argument("--clients", type=int, default=8)
-    ap.add_argument("--workers", type=int, default=2)
+    ap.add_argument("--clients", type=int, nargs="+", default=[1, 8, 50], help="closed-loop client counts")
+    ap.add_argument("--rates", type=float, nargs="+", default=[25.0, 50.0, 75.0], help="open-loop requests/s")
+    ap.add_argument("--service-workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--max-batches", type=int, nargs="+", default=[1, 16],
+                    help="caml serve --max-batch values (1: one frame at a time, as before batching)")
+    ap.add_argument("--max-wait-ms", type=float, default=2.0)
+    ap.add_argument("--service-banks", type=int, nargs="+", default=[100_000, 1_000_000],
+                    help="stored experiences (caml serve --synthetic-bank; 0: the stage's own bank)")
+    ap.add_argument("--write", action="store_true", help=f"write the service table to {THROUGHPUT_CSV}")
     ap.add_argument("--parity", action="store_true", help="also assess every recorded frame against the stages' outputs")
     ap.add_argument("--parity-only", action="store_true", help="only the parity check")
     ap.add_argument("--batch", type=int, default=256, help="frames per batch for the parity check")
@@ -262,7 +349,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory(prefix="caml-bench-") as tmp:
         torch.set_num_threads(1)
         a = load_assessor(root, Path(tmp) / "store.sqlite", args.wait)
-        print(f"artifacts: {root}/data (encoder {a.encoder_version[:12]}, {len(a.bank):,} stored experiences, "
+        print(f"artifacts: {root}/data (encoder {a.encoder_version[:12]}, {a.n_stored:,} stored experiences, "
               f"{a.image_size}×{a.image_size} frames, KL threshold {a.threshold:.4g})")
         if args.parity or args.parity_only:
             print(parity(a, root, args.batch))
@@ -275,8 +362,17 @@ def main() -> None:
         print(latency_table(res, len(images)))
         if args.service_seconds > 0:
             pngs = pq.read_table(root / FRAMES, columns=["png"]).slice(0, 2000).column("png").to_pylist()
-            print(bench_service(root, Path(tmp) / "service.sqlite", pngs, args.workers, args.clients,
-                                args.service_seconds))
+            rows = []
+            for bank in args.service_banks:
+                for workers in args.service_workers:
+                    for max_batch in args.max_batches:
+                        rows += bench_service(root, Path(tmp) / f"service-{bank}-{workers}-{max_batch}.sqlite", pngs,
+                                              workers, max_batch, args.max_wait_ms, bank or None,
+                                              tuple(args.clients), tuple(args.rates), args.service_seconds)
+            print(throughput_table(rows))
+            if args.write:
+                artifacts.write_csv(pd.DataFrame(rows), THROUGHPUT_CSV)
+                print(f"wrote {THROUGHPUT_CSV}")
 
 
 if __name__ == "__main__":

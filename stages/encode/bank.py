@@ -89,3 +89,32 @@ def read_bank(path: Path, encoder_version: str, n_topics: int, width: int) -> pa
             raise BankVersionError(f"{path}: memory bank written by encoder {stored!r}, but the encoder in use "
                                    f"is {encoder_version!r}; rebuild it (dvc repro encode_obstacles)")
     return artifacts.read_table(path, bank_schema(n_topics, width))
+
+
+def synthetic_layouts(layout: np.ndarray, size: int, blocks: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """A load-test bank of ``size`` layouts drawn from the stored ``layout`` rows: a seeded subset, or
+    past its size, the rows repeated with ±10 % jitter (the first copy exact), renormalised per block so
+    each is a layout again. Returns the layouts and each one's source row (for its outcome, strategy,
+    path). What a fleet's bank looks like to the search, not new experience: answers change."""
+    layout = np.asarray(layout, np.float64)
+    n = len(layout)
+    if not (isinstance(size, (int, np.integer)) and size >= 1):
+        raise ValueError(f"synthetic bank size must be an int ≥ 1, got {size!r}")
+    rng = np.random.default_rng(seed)
+    if size <= n:
+        src = np.sort(rng.choice(n, size, replace=False))
+        return layout[src], src
+    src = np.arange(size) % n
+    out = layout[src]
+    out[n:] *= rng.uniform(0.9, 1.1, out[n:].shape)
+    per_block = out.reshape(size, blocks, -1)
+    per_block /= per_block.sum(axis=2, keepdims=True)
+    return out, src
+
+
+def path_groups(worlds, paths) -> tuple[np.ndarray, dict[str, int]]:
+    """One id per stored experience's path ("world/path"), numbered in order of first appearance,
+    and the numbering: a query from a stored path excludes its own path's rows (as offline)."""
+    keys = [f"{w}/{p}" for w, p in zip(worlds, paths)]
+    code = {k: i for i, k in enumerate(dict.fromkeys(keys))}
+    return np.asarray([code[k] for k in keys], np.int64), code

@@ -748,6 +748,7 @@ def familiarity_with_delta(p: np.ndarray, index: CompactBank, delta: similarity.
     return similarity.Familiarity(count, np.minimum(main.min_kl, extra.min_kl), both[:, k - 1], hist, strat)
 
 
+INDEX_FORMAT = "caml.bank_index/1"
 _SCALARS = ("level_error", "delta", "resid_scale", "fine_delta", "tile", "tiles_per_group", "groups_per_section",
             "n_strategies")
 
@@ -756,7 +757,6 @@ def save(bank: CompactBank, path) -> None:
     """Write ``bank`` (with its exact rows) to one ``.npz`` (no pickles), atomically: a derived
     artifact, rebuilt from the memory bank's Parquet, never edited."""
     import json
-    import os
     from pathlib import Path
     path = Path(path)
     arrays = {f: getattr(bank, f) for f in bank.__dataclass_fields__
@@ -766,20 +766,34 @@ def save(bank: CompactBank, path) -> None:
                "exact_log_z": ex.log_z, "exact_groups": ex.groups}
     meta = {f: getattr(bank, f) for f in _SCALARS} | {"eps": ex.eps, "blocks": ex.blocks, "n_topics": ex.n_topics,
                                                       "has_correct": bank.correct is not None,
-                                                      "has_strategies": bank.strategies is not None}
+                                                      "has_strategies": bank.strategies is not None,
+                                                      "format": INDEX_FORMAT}
     arrays["meta"] = np.array(json.dumps(meta))
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez(tmp, **{k: v for k, v in arrays.items() if v is not None})
-    os.replace(tmp, path)
+    from stages import artifacts
+
+    with artifacts.atomic_path(path, suffix=".npz") as tmp, open(tmp, "wb") as f:   # a file: savez adds no suffix
+        np.savez(f, **{k: v for k, v in arrays.items() if v is not None})
 
 
 def load(path) -> CompactBank:
-    """Read a compact bank written by :func:`save`."""
+    """Read a compact bank written by :func:`save`; a missing or foreign file raises ArtifactError naming it."""
     import json
+    from pathlib import Path
+
     from scipy import sparse
-    with np.load(path, allow_pickle=False) as z:
-        meta = json.loads(str(z["meta"]))
-        a = {k: z[k] for k in z.files if k != "meta"}
+
+    from stages import artifacts
+
+    if not Path(path).exists():
+        raise artifacts.ArtifactError(f"{path}: memory-bank index not found (run the index stage: dvc repro)")
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            meta = json.loads(str(z["meta"]))
+            a = {k: z[k] for k in z.files if k != "meta"}
+    except Exception as exc:  # noqa: BLE001 - any failure to read means "not ours"
+        raise artifacts.ArtifactError(f"{path}: not a readable memory-bank index ({type(exc).__name__})") from None
+    if meta.get("format") != INDEX_FORMAT:
+        raise artifacts.ArtifactError(f"{path}: not a {INDEX_FORMAT} file (rerun encode_index)")
     s = sparse.csr_matrix((a.pop("exact_data"), a.pop("exact_indices"), a.pop("exact_indptr")),
                           shape=(len(a["order"]), meta["n_topics"]))
     exact = similarity.Bank(s, a.pop("exact_log_z"), a.pop("exact_groups"), meta["eps"], meta["blocks"])

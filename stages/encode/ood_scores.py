@@ -523,7 +523,13 @@ class ImageStatsProbe(BaseEstimator):
         if F.shape[1] != self.n_features_in_:
             raise ValueError(f"images give {F.shape[1]} statistics, but the probe was fitted on "
                              f"{self.n_features_in_}")
-        return np.square(F - self.pca_.inverse_transform(self.pca_.transform(F))).sum(axis=1)
+        # PCA.transform then inverse_transform (whiten off), written out: the same products in the
+        # same order as scikit-learn's, without its per-call validation (~40 % of a frame's familiarity
+        # online); a unit test holds it equal to the library's
+        C, mu = self.pca_.components_, self.pca_.mean_
+        z = F @ C.T
+        z -= mu.reshape(1, -1) @ C.T
+        return np.square(F - (z @ C + mu)).sum(axis=1)
 
     def score_samples(self, images) -> np.ndarray:
         """−(squared reconstruction error), higher = more familiar."""
@@ -558,7 +564,10 @@ def colour_histograms(images, bins: tuple[int, int, int], chunk_size: int = 256)
     parts = []
     for start in range(0, len(imgs), chunk_size):
         codes = hsv_codes(imgs[start:start + chunk_size], bins)
-        rows = np.repeat(np.arange(len(codes)), codes.shape[1])
-        parts.append(sparse.csr_matrix((np.ones(codes.size, np.int32), (rows, codes.ravel())),
-                                       shape=(len(codes), n_bins)))      # duplicates summed: counts
+        m = len(codes)
+        # one bincount over (frame, colour): dense counts, then CSR (canonical: sorted, no duplicates),
+        # not COO → CSR, whose index sort cost more than the colour conversion
+        flat = (np.arange(m, dtype=np.int64)[:, None] * n_bins + codes).ravel()
+        dense = np.bincount(flat, minlength=m * n_bins).reshape(m, n_bins).astype(np.int32)
+        parts.append(sparse.csr_matrix(dense))
     return sparse.vstack(parts, format="csr")

@@ -20,8 +20,9 @@ import torch
 from threadpoolctl import threadpool_limits
 
 from stages import artifacts
-from stages.encode import novelty, parce, similarity, window
-from stages.encode.bank import bank_schema, topic_matrix
+from stages.encode import bank_index, novelty, parce, similarity, window
+from stages.encode.bank import bank_schema, path_groups, synthetic_layouts, topic_matrix
+from stages.encode.index import build_index
 from stages.encode.encoder import ExperienceEncoder
 from stages.online import trust
 from stages.online.store import ExperienceStore
@@ -32,11 +33,12 @@ CLASSIFIER = Path("data/train/obstacle_classifier.pt")
 ENCODER = Path("data/encode/obstacle_encoder.npz")
 NOVELTY = Path("data/encode/obstacle_novelty.joblib")
 BANK = Path("data/cluster/obstacle_memory_bank.parquet")
+INDEX = Path("data/encode/obstacle_bank_index.npz")
 MODEL = Path("data/predict/obstacle_models/competency.json")
 STORE = Path("data/online/ingested.sqlite")
 # what an assessment is made of, by the name its "artifacts" field gives each short hash
 ARTIFACTS = {"classifier": CLASSIFIER, "encoder": ENCODER, "novelty_model": NOVELTY, "competency_model": MODEL,
-             "memory_bank": BANK}
+             "memory_bank": BANK, "bank_index": INDEX}
 MAX_UPLOAD_BYTES = 4 * 1024 * 1024
 MAX_PIXELS = 4096 * 4096
 
@@ -87,7 +89,11 @@ def decode_image(data: bytes, size: int, max_bytes: int = MAX_UPLOAD_BYTES, max_
 class OnlineAssessor:
     """Loads every artifact once; :meth:`assess_images` assesses frames."""
 
-    def __init__(self, root: Path = Path("."), store_path: Path | None = None, threads: int = 1):
+    def __init__(self, root: Path = Path("."), store_path: Path | None = None, threads: int = 1,
+                 synthetic_bank_size: int | None = None):
+        """``synthetic_bank_size``: load tests only: the stage's bank replaced by that many stored
+        experiences drawn from it (:func:`stages.encode.bank.synthetic_layouts`); answers are then not
+        the pipeline's."""
         root = Path(root)
         torch.set_num_threads(threads)
         # the tree models' and BLAS's OpenMP pools too: unbounded, two service workers oversubscribe
@@ -118,13 +124,24 @@ class OnlineAssessor:
         table = artifacts.read_table(bank_path, bank_schema(k, width),
                                      columns=["frame_id", "world", "path", "layout", "correct", "strategy"])
         # each stored experience's path, as offline: a frame of a stored path never counts its own path
-        keys = [f"{w}/{p}" for w, p in zip(table.column("world").to_pylist(), table.column("path").to_pylist())]
-        self._path_code = {k_: i for i, k_ in enumerate(dict.fromkeys(keys))}
-        self._base_groups = np.asarray([self._path_code[k_] for k_ in keys], np.int64)
+        self._base_groups, self._path_code = path_groups(table.column("world").to_pylist(),
+                                                         table.column("path").to_pylist())
         self._base_layout = topic_matrix(table, "layout").astype(np.float64)
         self._base_correct = table.column("correct").to_numpy().astype(bool)
         self._base_strategy = table.column("strategy").to_numpy(zero_copy_only=False).astype(np.int64)
         self.bank_frame_ids = table.column("frame_id").to_numpy()
+        if synthetic_bank_size is None:
+            # the stage's index of the same rows (encode_index): searched as is, never rebuilt here
+            self.index = bank_index.load(root / INDEX)
+            if len(self.index) != len(self._base_layout):
+                raise artifacts.ArtifactError(f"{root / INDEX}: {len(self.index)} rows for a memory bank of "
+                                              f"{len(self._base_layout)} (rerun dvc repro encode_index)")
+        else:
+            self._base_layout, src = synthetic_layouts(self._base_layout, synthetic_bank_size, self.encoder.blocks)
+            self._base_groups, self._base_correct = self._base_groups[src], self._base_correct[src]
+            self._base_strategy, self.bank_frame_ids = self._base_strategy[src], self.bank_frame_ids[src]
+            self.index = build_index(self._base_layout, self._base_groups, self._base_correct, self._base_strategy,
+                                     sim)
         self.n_strategies = max(self.model.strategy_names) + 1
         self.store = ExperienceStore(root / STORE if store_path is None else store_path)
         self._store_version = None
@@ -133,22 +150,28 @@ class OnlineAssessor:
         # tree walk: ~0.5 s), which should not land on the first user's request or its timings.
         self.assess_images(np.zeros((1, self.image_size, self.image_size, 3), np.uint8))
 
-    # -- the bank: the pipeline's plus the ingested ---------------------------------------------
+    # -- the bank: the pipeline's index plus the ingested ----------------------------------------
     def _refresh(self) -> None:
+        """Experiences ingested since the last look: a small delta bank searched beside the index
+        (folded into it at the next run of encode_index), so an ingest never rebuilds the index."""
         v = self.store.version()
         if v == self._store_version:
             return
         width = self._base_layout.shape[1]
         extra = self.store.experiences(self.encoder_version, width, self.novelty.embed_width)
-        layout = np.vstack([self._base_layout, extra.layout]) if len(extra.ids) else self._base_layout
-        groups = np.r_[self._base_groups, np.full(len(extra.ids), -1, np.int64)]
-        self.bank = similarity.Bank.from_topics(layout, self.eps, groups, self.encoder.blocks, self.floor)
-        self.bank_correct = np.r_[self._base_correct, extra.correct]
-        self.bank_strategy = np.r_[self._base_strategy, extra.strategy]
+        self.delta = (similarity.Bank.from_topics(extra.layout, self.eps, np.full(len(extra.ids), -1, np.int64),
+                                                  self.encoder.blocks, self.floor) if len(extra.ids) else None)
+        self.delta_correct = np.asarray(extra.correct, np.float64)
+        self.delta_strategy = np.asarray(extra.strategy, np.int64)
         self.n_ingested = int(len(extra.ids))
         self.ingested_novelty = extra.novelty
         self.topic_labels = self.store.labels("topic")
         self._store_version = v
+
+    @property
+    def n_stored(self) -> int:
+        """Stored experiences searched: the pipeline's bank and the ingested ones."""
+        return len(self.index) + self.n_ingested
 
     def _model_with_labels(self) -> CompetencyModel:
         if not self.topic_labels:
@@ -220,8 +243,8 @@ class OnlineAssessor:
         t2 = time.perf_counter()
         query_groups = None if own_paths is None else np.asarray([self._path_code.get(k, -1) for k in own_paths],
                                                                   np.int64)
-        fam = similarity.familiarity(layout, self.bank, self.bank_correct, self.threshold, query_groups,
-                                     strategies=self.bank_strategy, n_strategies=self.n_strategies, kth=self.kth)
+        fam = bank_index.familiarity_with_delta(layout, self.index, self.delta, self.delta_correct, self.threshold,
+                                                query_groups, self.delta_strategy, kth=self.kth)
         t3 = time.perf_counter()
         familiarity, embedding = self.familiarity(images, layout, words, fam.kth_kl, features)
         t4 = time.perf_counter()
@@ -252,6 +275,7 @@ class OnlineAssessor:
                 "topics": [float(x) for x in topics[i]],
                 "timings_ms": {k: round(1000 * v / n, 3) for k, v in per.items()}
                 | {"total": round(1000 * sum(per.values()) / n, 3)},
+                "batch_size": n,
                 "artifacts": dict(self.artifacts),
             })
             out.append(d)

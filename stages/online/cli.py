@@ -41,8 +41,10 @@ output, one JSON object per line and frame:
   decision, reasons      the analyzer: "continue normal operation" or "manual override
                          recommended", and why (unfamiliar, low expected performance)
   topics                 the frame's topic distribution
-  timings_ms             per frame: classifier, encoder, similarity, assessment (predictors,
-                         SHAP, statements, analyzer) and total
+  timings_ms             per frame: classifier, encoder, similarity, familiarity, assessment
+                         (predictors, SHAP, statements, analyzer) and total; a batch's times are
+                         shared equally among its frames
+  batch_size             the frames assessed together with this one (itself included)
   artifacts              the short (8 hex) DVC hashes of the artifacts that made the assessment, each
                          checked against the root's dvc.lock before it was loaded: classifier,
                          encoder, novelty_model, competency_model (the obstacle_models/ directory),
@@ -166,6 +168,9 @@ def cmd_serve(args) -> int:
         print(f"caml serve: {exc}", file=sys.stderr)
         return EXIT_ARTIFACTS
     os.environ["CAML_ROOT"] = str(Path(args.root).resolve())
+    os.environ["CAML_MAX_BATCH"], os.environ["CAML_MAX_WAIT_MS"] = str(args.max_batch), str(args.max_wait_ms)
+    if args.synthetic_bank is not None:
+        os.environ["CAML_SYNTHETIC_BANK"] = str(args.synthetic_bank)
     if args.store:
         os.environ["CAML_STORE"] = str(Path(args.store).resolve())
     uvicorn.run("stages.online.service:app_from_env", factory=True, host=args.host, port=args.port,
@@ -208,6 +213,13 @@ def main(argv: list[str] | None = None) -> int:
     s.add_argument("--workers", type=int, default=1, help="worker processes, each with its own loaded artifacts")
     s.add_argument("--root", default=".")
     s.add_argument("--store", default=None)
+    s.add_argument("--max-batch", type=int, default=16,
+                   help="concurrent POST /assess requests assessed together, at most (default 16; 1: one at a time)")
+    s.add_argument("--max-wait-ms", type=float, default=2.0,
+                   help="how long a request waits for others to join its batch, at most (default 2 ms)")
+    s.add_argument("--synthetic-bank", type=int, default=None, metavar="N",
+                   help="load tests only: the stage's memory bank replaced by N stored experiences drawn from "
+                        "it with jitter (answers are then not the pipeline's)")
     s.add_argument("--token-file", default=None, metavar="PATH",
                    help="a file holding the API token for the write endpoints (or set CAML_API_TOKEN / "
                         "CAML_API_TOKEN_FILE); required off loopback. The token itself is never an option.")
@@ -222,8 +234,10 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if getattr(args, "every", 1) < 1 or getattr(args, "fps", 1) < 1:
         ap.error("--every and --fps must be ≥ 1")
-    if getattr(args, "batch", 1) < 1:
-        ap.error("--batch must be ≥ 1")
+    if getattr(args, "batch", 1) < 1 or getattr(args, "max_batch", 1) < 1 or (getattr(args, "synthetic_bank", 1) or 1) < 1:
+        ap.error("--batch, --max-batch and --synthetic-bank must be ≥ 1")
+    if getattr(args, "max_wait_ms", 0.0) < 0:
+        ap.error("--max-wait-ms must be ≥ 0")
     return args.func(args)
 
 

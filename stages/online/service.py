@@ -22,10 +22,12 @@ from fastapi import FastAPI, File, Form, HTTPException, Request, UploadFile
 from fastapi.exceptions import RequestValidationError
 from fastapi.responses import FileResponse, JSONResponse, Response
 from fastapi.staticfiles import StaticFiles
+from starlette.concurrency import run_in_threadpool
 from pydantic import BaseModel, Field
 
 from stages.artifacts import ArtifactError
 from stages.online import auth, trust
+from stages.online.batcher import Batcher
 from stages.online.assessor import MAX_UPLOAD_BYTES, ImageError, OnlineAssessor, decode_image
 from stages.online.store import StoreError
 
@@ -63,13 +65,22 @@ def gallery_examples(root: Path, per_group: int = 6, seed: int = 0) -> list[dict
     return out
 
 
-def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | None = None) -> FastAPI:
+def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | None = None,
+               max_batch: int = 1, max_wait_s: float = 0.0) -> FastAPI:
     """The app around one loaded assessor (one per worker process); with ``token``, the write
-    endpoints answer 401 without ``Authorization: Bearer <token>``."""
+    endpoints answer 401 without ``Authorization: Bearer <token>``; with ``max_batch`` > 1, concurrent
+    ``POST /assess`` requests share one assessment of up to ``max_batch`` frames (stages.online.batcher)."""
     app = FastAPI(title="CAML competency assessment", version="1.0",
                   description="One camera frame in, the competency assessment of the obstacle classifier out.")
     lock = threading.Lock()     # the assessor's torch model and bank refresh are not re-entrant
     examples = gallery_examples(root)
+
+    def assess_frames(images: list[np.ndarray]) -> list[dict]:
+        with lock:
+            return assessor.assess_images(np.stack(images))
+
+    batcher = Batcher(assess_frames, max_batch, max_wait_s)
+    app.state.batcher = batcher
     example_ids = {e["frame_id"] for e in examples}
     png_cache: dict[int, bytes] = {}
 
@@ -105,15 +116,15 @@ def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | No
     @app.get("/health")
     def health() -> dict:
         return {"status": "ok", "encoder_version": assessor.encoder_version,
-                "stored_experiences": int(len(assessor.bank)), "ingested": assessor.n_ingested,
+                "stored_experiences": assessor.n_stored, "ingested": assessor.n_ingested,
                 "artifacts": dict(assessor.artifacts), "writes": "token required" if token else "open"}
 
     @app.post("/assess")
-    def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame")) -> dict:
-        # a plain def: FastAPI runs it in its thread pool, so the event loop (and /health) never waits
-        arr = _read_image(image)
-        with lock:
-            return assessor.assess_images(arr[None])[0]
+    async def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame")) -> dict:
+        # decoding in the thread pool, the assessment in the batcher's thread: the event loop (and
+        # /health) never waits on either
+        arr = await run_in_threadpool(_read_image, image)
+        return await batcher.submit(arr)
 
     @app.post("/labels")
     def labels(body: LabelIn) -> dict:
@@ -132,7 +143,7 @@ def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | No
         arr = _read_image(image)
         with lock:
             exp_id = assessor.ingest(arr, correct, note)
-            stored = int(len(assessor.bank))
+            stored = assessor.n_stored
         return {"id": exp_id, "stored_experiences": stored}
 
     @app.get("/gallery")
@@ -194,4 +205,8 @@ def app_from_env() -> FastAPI:
     root = Path(os.environ.get("CAML_ROOT", "."))
     store = os.environ.get("CAML_STORE")
     token = auth.load_token()              # `caml serve` checked it (and the bind address) before starting
-    return create_app(OnlineAssessor(root, Path(store) if store else None), root, token)
+    max_batch = int(os.environ.get("CAML_MAX_BATCH", "1"))
+    max_wait_s = float(os.environ.get("CAML_MAX_WAIT_MS", "0")) / 1e3
+    synthetic = int(os.environ["CAML_SYNTHETIC_BANK"]) if os.environ.get("CAML_SYNTHETIC_BANK") else None
+    assessor = OnlineAssessor(root, Path(store) if store else None, synthetic_bank_size=synthetic)
+    return create_app(assessor, root, token, max_batch, max_wait_s)

@@ -41,16 +41,17 @@ def _free_port() -> int:
 
 
 @contextmanager
-def serve(root: Path, store: Path, workers: int = 1):
-    """``python -m stages.online.cli serve`` on a free port; yields (base url, process); always killed."""
+def serve(root: Path, store: Path, workers: int = 1, extra: tuple[str, ...] = (), startup_s: float = STARTUP_TIMEOUT_S):
+    """``python -m stages.online.cli serve`` (with ``extra`` options) on a free port; yields (base url,
+    process); always killed."""
     port = _free_port()
     log = open(store.parent / f"server-{port}.log", "wb")
     proc = subprocess.Popen([sys.executable, "-m", "stages.online.cli", "serve", "--root", str(root),
-                             "--store", str(store), "--port", str(port), "--workers", str(workers)],
+                             "--store", str(store), "--port", str(port), "--workers", str(workers), *extra],
                             cwd=root, stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     url = f"http://127.0.0.1:{port}"
     try:
-        deadline = time.monotonic() + STARTUP_TIMEOUT_S
+        deadline = time.monotonic() + startup_s
         while True:
             if proc.poll() is not None:
                 raise AssertionError(f"server exited with {proc.returncode}: "
@@ -61,7 +62,7 @@ def serve(root: Path, store: Path, workers: int = 1):
             except httpx.TransportError:
                 pass
             if time.monotonic() > deadline:
-                raise AssertionError(f"server did not answer /health within {STARTUP_TIMEOUT_S} s")
+                raise AssertionError(f"server did not answer /health within {startup_s} s")
             time.sleep(0.25)
         yield url, proc
     finally:
@@ -262,6 +263,46 @@ def test_50_concurrent_clients_for_30_s_get_no_error(server, frames):
           f"{counts['requests'] / 2 / elapsed:.1f} assessments/s, {len(errors)} errors")
     assert not errors, errors[:10]
     assert counts["requests"] >= 2 * n_clients
+
+
+def _comparable(a: dict) -> dict:
+    """An answer without what may differ between a batch and one frame: the timings, the batch size
+    and p(blocked), whose float32 conv sums run in another order when frames share a forward pass
+    (compared apart, to 1e-6)."""
+    return {k: v for k, v in a.items() if k not in ("timings_ms", "batch_size", "p_blocked")}
+
+
+def test_batched_answers_equal_one_at_a_time(server, frames):
+    """Concurrent requests share a batch (the default --max-batch 16) and get the answers each
+    frame gets alone."""
+    pngs = frames[:24]
+    with httpx.Client(base_url=server, timeout=120) as client:
+        alone = []
+        for png in pngs:    # one request in flight at a time: batches of one
+            r = client.post("/assess", files={"image": ("f.png", png, "image/png")})
+            assert r.status_code == 200, r.text
+            alone.append(r.json())
+    assert all(a["batch_size"] == 1 for a in alone)
+    together: list = [None] * len(pngs)
+    start = threading.Barrier(len(pngs))
+
+    def one(i: int) -> None:
+        with httpx.Client(base_url=server, timeout=120) as client:
+            start.wait()
+            together[i] = client.post("/assess", files={"image": ("f.png", pngs[i], "image/png")}).json()
+
+    for _ in range(3):      # the clients race the batcher: retry until some requests shared a batch
+        threads = [threading.Thread(target=one, args=(i,)) for i in range(len(pngs))]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join(timeout=120)
+        if max(a["batch_size"] for a in together) > 1:
+            break
+    assert max(a["batch_size"] for a in together) > 1, [a["batch_size"] for a in together]
+    for a, b in zip(alone, together):
+        assert _comparable(a) == _comparable(b)
+        assert abs(a["p_blocked"] - b["p_blocked"]) < 1e-6
 
 
 # -- the Element Ingester ----------------------------------------------------------------------

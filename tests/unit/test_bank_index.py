@@ -142,6 +142,35 @@ def test_save_load_round_trip(case, tmp_path):
     assert_same(again.familiarity(queries, None, t, qgroups, kth=9), index.familiarity(queries, None, t, qgroups, kth=9))
 
 
+def test_load_names_a_missing_or_foreign_file(tmp_path):
+    from stages.artifacts import ArtifactError
+
+    with pytest.raises(ArtifactError, match="index.npz: memory-bank index not found"):
+        bank_index.load(tmp_path / "index.npz")
+    (tmp_path / "junk.npz").write_bytes(b"not a zip")
+    with pytest.raises(ArtifactError, match="junk.npz: not a readable memory-bank index"):
+        bank_index.load(tmp_path / "junk.npz")
+    np.savez(tmp_path / "other.npz", meta=np.array('{"format": "something/1"}'))
+    with pytest.raises(ArtifactError, match="other.npz: not a caml.bank_index/1 file"):
+        bank_index.load(tmp_path / "other.npz")
+
+
+def test_a_killed_save_leaves_the_old_index(case, tmp_path, monkeypatch):
+    bank, correct, strategies, *_ = case
+    index = bank_index.CompactBank.from_bank(bank, correct=correct, strategies=strategies, n_strategies=6)
+    path = tmp_path / "index.npz"
+    bank_index.save(index, path)
+    before = path.read_bytes()
+
+    def dies(*a, **k):
+        raise KeyboardInterrupt
+    monkeypatch.setattr(np, "savez", dies)
+    with pytest.raises(KeyboardInterrupt):
+        bank_index.save(index, path)
+    assert path.read_bytes() == before
+    assert [p.name for p in tmp_path.iterdir()] == ["index.npz"]
+
+
 def test_faiss_recall_at_k(case):
     pytest.importorskip("faiss")
     bank, correct, strategies, queries, qgroups, kl = case

@@ -37,7 +37,7 @@ class StubAssessor:
         self.store = ExperienceStore(store)
         self.image_size, self.encoder_version, self.n_ingested = SIZE, "enc", 0
         self.encoder = SimpleNamespace(n_topics=4)
-        self.bank = np.zeros(3)
+        self.n_stored = 3
         self.artifacts = {"classifier": "ab12cd34"}
         self.ingested: list[bool] = []
 

@@ -20,7 +20,8 @@ from stages.online import trust
 from stages.online.assessor import ARTIFACTS, OnlineAssessor
 
 STAGE_OF = {"classifier": "train_obstacles", "encoder": "encode_obstacles", "novelty_model": "encode_obstacles",
-            "competency_model": "predict_obstacles", "memory_bank": "cluster_obstacles"}
+            "competency_model": "predict_obstacles", "memory_bank": "cluster_obstacles",
+            "bank_index": "encode_index"}
 MODEL_DIR = ARTIFACTS["competency_model"].parent          # data/predict/obstacle_models
 
 

@@ -393,3 +393,16 @@ def test_parce_score_rejects_bad_input():
         est.score([0.1, 0.2], [0.5])
     with pytest.raises(ValueError, match="p_positive must be probabilities"):
         est.score([0.1], [1.5])
+
+
+def test_image_stats_probe_error_equals_scikit_learns_pca_round_trip():
+    """feature_error writes PCA.transform + inverse_transform out (no per-call validation): it must
+    give the library's answer, one frame or many."""
+    rng = np.random.default_rng(3)
+    fit = rng.random((300, 40))
+    probe = ImageStatsProbe(n_components=7, random_state=0).fit_features(fit)
+    F = rng.random((25, 40)) * 2.0
+    want = np.square(F - probe.pca_.inverse_transform(probe.pca_.transform(F))).sum(axis=1)
+    # the same products in the same order: bitwise the library's answer, so the stage's outputs stand
+    np.testing.assert_array_equal(probe.feature_error(F), want)
+    np.testing.assert_array_equal(probe.feature_error(F[:1]), want[:1])
