@@ -22,36 +22,53 @@ stages:
       - metrics/simulate_pursuit.json:
           cache: false
 
+  # One stage for every (variant, seed) training: Ray packs the jobs onto the cores together
+  # (stages/train/jobs.py; a cluster by RAY_ADDRESS), and they all depend on the one train.pursuit section.
   train_pursuit:
-    foreach: [full, no_covariance, no_uncertainty]
-    do:
-      cmd: python -m stages.train.pursuit --variant ${item}
-      deps:
-        - data/simulate/pursuit_train.parquet
-        - stages/train/pursuit.py
-        - stages/train/ddpg.py
-        - stages/train/pursuit_policy.py
-        - stages/simulate/play.py
-        - stages/simulate/baselines.py
-        - stages/simulate/render.py
-        - stages/simulate/env.py
-        - stages/simulate/games.py
-        - stages/simulate/tracker.py
-        - stages/simulate/dynamics.py
-        - stages/simulate/scenarios.py
-        - stages/schemas.py
-        - stages/artifacts.py
-      params:
-        - simulate.pursuit.game
-        - train.pursuit
-      outs:
-        - data/train/pursuit_${item}.zip
-      metrics:
-        - metrics/train_pursuit_${item}.json:
-            cache: false
-      plots:
-        - plots/train_pursuit/${item}:
-            cache: false
+    cmd: python -m stages.train.pursuit
+    deps:
+      - data/simulate/pursuit_train.parquet
+      - stages/train/pursuit.py
+      - stages/train/ddpg.py
+      - stages/train/jobs.py
+      - stages/train/pursuit_policy.py
+      - stages/simulate/play.py
+      - stages/simulate/baselines.py
+      - stages/simulate/render.py
+      - stages/simulate/env.py
+      - stages/simulate/games.py
+      - stages/simulate/tracker.py
+      - stages/simulate/dynamics.py
+      - stages/simulate/scenarios.py
+      - stages/schemas.py
+      - stages/artifacts.py
+    params:
+      - simulate.pursuit.game
+      - train.pursuit
+    outs:
+      - data/train/pursuit_full.zip
+      - data/train/pursuit_no_covariance.zip
+      - data/train/pursuit_no_uncertainty.zip
+      - data/train/pursuit_residual.zip
+      - data/train/pursuit_seeds
+    metrics:
+      - metrics/train_pursuit_full.json:
+          cache: false
+      - metrics/train_pursuit_no_covariance.json:
+          cache: false
+      - metrics/train_pursuit_no_uncertainty.json:
+          cache: false
+      - metrics/train_pursuit_residual.json:
+          cache: false
+    plots:
+      - plots/train_pursuit/full:
+          cache: false
+      - plots/train_pursuit/no_covariance:
+          cache: false
+      - plots/train_pursuit/no_uncertainty:
+          cache: false
+      - plots/train_pursuit/residual:
+          cache: false
 
   record_pursuit:
     cmd: python -m stages.record.pursuit
@@ -60,6 +77,8 @@ stages:
       - data/train/pursuit_full.zip
       - data/train/pursuit_no_covariance.zip
       - data/train/pursuit_no_uncertainty.zip
+      - data/train/pursuit_residual.zip
+      - data/train/pursuit_seeds
       - stages/record/pursuit.py
       - stages/record/activations.py
       - stages/hooks.py
@@ -84,6 +103,7 @@ stages:
       - data/record/pursuit_games.parquet
       - data/record/pursuit_steps.parquet
       - data/record/pursuit_activations.parquet
+      - data/record/pursuit_seed_games.parquet
     metrics:
       - metrics/record_pursuit.json:
           cache: false
@@ -434,32 +454,32 @@ plots:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
+        plots/record_pursuit/captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty, ddpg_residual]
   - cumulative_captures_by_target_speed:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/cumulative_captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
+        plots/record_pursuit/cumulative_captures_by_target_speed.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty, ddpg_residual]
   - captures_by_initial_distance:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
+        plots/record_pursuit/captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty, ddpg_residual]
   - cumulative_captures_by_initial_distance:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/cumulative_captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
+        plots/record_pursuit/cumulative_captures_by_initial_distance.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty, ddpg_residual]
   - captures_by_initial_angle:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
+        plots/record_pursuit/captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty, ddpg_residual]
   - cumulative_captures_by_initial_angle:
       template: linear
       x: bin_mid
       y:
-        plots/record_pursuit/cumulative_captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty]
+        plots/record_pursuit/cumulative_captures_by_initial_angle.csv: [capturable, bearing, bearing_full_speed, intercept, pn, ddpg_full, ddpg_no_uncertainty, ddpg_residual]
   - dvclive/train_obstacles/plots/metrics:
       x: step
   - obstacles_accuracy_by_property:
@@ -474,12 +494,14 @@ plots:
       y:
         plots/train_pursuit/full/plots/metrics/val_capture_rate.tsv: val_capture_rate
         plots/train_pursuit/no_uncertainty/plots/metrics/val_capture_rate.tsv: val_capture_rate
+        plots/train_pursuit/residual/plots/metrics/val_capture_rate.tsv: val_capture_rate
   - train_pursuit_capture_rate_vs_wall_time:
       template: linear
       x: wall_min
       y:
         plots/train_pursuit/full/validation.csv: val_capture_rate
         plots/train_pursuit/no_uncertainty/validation.csv: val_capture_rate
+        plots/train_pursuit/residual/validation.csv: val_capture_rate
   - encode_obstacles_consecutive_kl:
       template: linear
       x: order

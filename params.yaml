@@ -128,9 +128,22 @@ simulate:
       condition_share: 0.5
 
 train:
-  # DDPG pursuit policy (Table 8), both variants (full, no_uncertainty) from one stage definition.
+  # DDPG pursuit policy (Table 8): every variant (full, no_covariance, no_uncertainty, residual) on `seed`
+  # (the named agents the later stages read), the seed_variants on extra_seeds too (record_pursuit's
+  # over-seeds table); the jobs run as Ray tasks (stages/train/jobs.py).
   pursuit:
     seed: 3
+    extra_seeds: [4, 5, 6, 7]
+    seed_variants: [full, no_covariance, residual]
+    # the residual variant: the intercept law's command plus a bounded, zero-initialised correction.
+    # Chosen on the selection set (plots/train_pursuit/levers.csv, variant residual): bound 0.25, a 20k
+    # critic burn-in and lr 3e-4 were no better; keep_law lets keep_best keep the law itself.
+    residual:
+      law: intercept
+      bound: 0.5
+      init_scale: 0.0
+      keep_law: true
+      critic_burn_in: 0
     total_timesteps: 120000
     learning_starts: 10000
     warmup_policy: random
@@ -191,10 +204,16 @@ record:
     speed_bins: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
     distance_bins: [0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0]
     angle_bins: 12
-    ddpg_variants: [full, no_covariance, no_uncertainty]
+    ddpg_variants: [full, no_covariance, no_uncertainty, residual]
     activations_variant: full
     ddpg_batch_size: 1000
     gallery_wins: 17
+    # test captures over every training seed (train.pursuit.seed + extra_seeds), 95 % bootstrap intervals
+    seed_variants: [full, no_covariance, residual]
+    seed_differences: [full_minus_no_covariance, residual_minus_intercept]
+    bootstrap: 2000
+    bootstrap_seed: 0
+    confidence: 0.95
   obstacles:
     batch_size: 256
     activation_dtype: float16

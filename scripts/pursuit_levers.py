@@ -2,7 +2,10 @@
 exactly one train.pursuit value from params.yaml, scored on the selection set (train-stream
 scenarios that neither train nor pick the checkpoint). The test games are not touched.
 
-    python scripts/pursuit_levers.py [--jobs 2] [--only NAME ...] [--variant full] [--base TEXT] [--out plots/train_pursuit/levers.csv]
+    python scripts/pursuit_levers.py [--executor ray|serial] [--only NAME ...] [--variant full] [--base TEXT] [--out plots/train_pursuit/levers.csv]
+
+The runs are independent jobs: Ray tasks (stages.train.jobs: this machine's cores, or the cluster at
+RAY_ADDRESS), or one after another in this process with ``--executor serial``.
 
 Each run is one variant (default: full) with the default budget; prints and writes one row per run: the
 selection-set capture rate (what defaults are chosen on), the best validation rate and its step,
@@ -13,9 +16,9 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import logging
 import os
 import time
-from concurrent.futures import ProcessPoolExecutor
 
 import numpy as np
 import pandas as pd
@@ -23,7 +26,8 @@ import pandas as pd
 from stages import artifacts
 from stages.params import GameParams, TrainPursuitParams, load_params
 from stages.simulate.scenarios import SCENARIO_SCHEMA
-from stages.train.ddpg import train_ddpg
+from stages.train.ddpg import VARIANT_OBS, capture_rate, make_law, split_validation, train_ddpg
+from stages.train.jobs import EXECUTORS, run_jobs
 
 # Each lever: name -> the train.pursuit fields it changes from params.yaml (one idea per row).
 LEVERS: dict[str, dict] = {
@@ -54,28 +58,74 @@ LEVERS: dict[str, dict] = {
     "curriculum_seed_2": {"curriculum_steps": 60000, "curriculum_start_speed": 2.0, "seed": 2},
     # round 4 (on the curriculum default): a longer curriculum
     "curriculum_long": {"curriculum_steps": 90000},
+    # the residual variant (--variant residual, issue 23): the intercept law plus a bounded correction.
+    # "residual.<key>" changes train.pursuit.residual.<key> (keep_law: validate the law itself at step 0,
+    # so keep_best may keep it; the first row's changes call it eval_at_start). Rows of this variant list
+    # every setting they ran with, and the law's own rates beside the learned ones: validating the
+    # untrained agent (the law) changes nothing in training (no RNG draw, no weight), so one run answers
+    # both "keep_best among the learned checkpoints" (select_capture_rate) and "the law counts too"
+    # (select_if_law_counts).
+    "residual_keep_law": {"residual.keep_law": True},
+    # half the budget, the curriculum halved with it (the full variant's validation peaks near 40k)
+    "residual_60k": {"total_timesteps": 60000, "curriculum_steps": 30000},
+    "residual_60k_bound_0.25": {"total_timesteps": 60000, "curriculum_steps": 30000, "residual.bound": 0.25},
+    "residual_60k_bound_1": {"total_timesteps": 60000, "curriculum_steps": 30000, "residual.bound": 1.0},
+    "residual_60k_lr_3e-4": {"total_timesteps": 60000, "curriculum_steps": 30000, "learning_rate": 3.0e-4},
+    # the critic alone for the first 20k learning steps (Silver et al. 2018's burn-in), with the small bound
+    "residual_60k_bound_0.25_burn_in": {"total_timesteps": 60000, "curriculum_steps": 30000,
+                                        "residual.bound": 0.25, "residual.critic_burn_in": 20000},
 }
+
+
+def with_lever(base: TrainPursuitParams, changes: dict) -> TrainPursuitParams:
+    """``base`` with the lever's changes; a dotted key reaches into a nested section."""
+    flat = {k: v for k, v in changes.items() if "." not in k}
+    nested: dict[str, dict] = {}
+    for key, value in changes.items():
+        if "." in key:
+            section, field = key.split(".", 1)
+            nested.setdefault(section, {})[field] = value
+    return dataclasses.replace(base, **flat, **{k: dataclasses.replace(getattr(base, k), **v)
+                                                for k, v in nested.items()})
 
 
 def run(name: str, game: GameParams, base: TrainPursuitParams, scenarios: dict, variant: str = "full",
         base_label: str = "") -> dict:
     """Train ``variant`` with one lever changed; its scores."""
-    params = dataclasses.replace(base, **LEVERS[name])
+    params = with_lever(base, LEVERS[name])
+    if variant == "residual":   # every residual row says what it ran with (the defaults move as rows are chosen)
+        changes = {**dataclasses.asdict(params.residual), "learning_rate": params.learning_rate,
+                   "total_timesteps": params.total_timesteps, "curriculum_steps": params.curriculum_steps}
+    else:
+        changes = LEVERS[name]
     t0 = time.perf_counter()
     _, history = train_ddpg(params, game, variant, scenarios)
-    return {"lever": name, "variant": variant, "base": base_label, "changes": str(LEVERS[name]), "select_capture_rate": history.select_capture_rate,
+    minutes = (time.perf_counter() - t0) / 60
+    extra = {}
+    if variant == "residual":
+        law = make_law(params.residual, game)
+        _, val, select = split_validation(scenarios, params.eval_games, params.select_games)
+        law_val, law_select = capture_rate(law, val, game), capture_rate(law, select, game)
+        learned = [r for r in history.rows if r["step"] > 0]
+        best = max(learned, key=lambda r: r["val_capture_rate"])       # first best, as keep_best keeps it
+        extra = {"law_val_capture_rate": law_val, "law_select_capture_rate": law_select,
+                 "best_learned_val_capture_rate": best["val_capture_rate"], "best_learned_step": best["step"],
+                 "select_if_law_counts": law_select if law_val >= best["val_capture_rate"] else
+                 history.select_capture_rate}
+    return {"lever": name, "variant": variant, "base": base_label, "changes": str(changes),
+            "select_capture_rate": history.select_capture_rate,
             "best_val_capture_rate": history.best_capture_rate, "best_step": history.best_step,
             "final_val_capture_rate": history.rows[-1]["val_capture_rate"],
-            "steps": history.rows[-1]["step"], "minutes": (time.perf_counter() - t0) / 60,
-            "curve": " ".join(f"{r['val_capture_rate']:.3f}" for r in history.rows)}
+            "steps": history.rows[-1]["step"], "minutes": minutes,
+            "curve": " ".join(f"{r['val_capture_rate']:.3f}" for r in history.rows), **extra}
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--jobs", type=int, default=2)
+    ap.add_argument("--executor", choices=EXECUTORS, default="ray")
     ap.add_argument("--only", nargs="*", choices=sorted(LEVERS))
     ap.add_argument("--out", default="plots/train_pursuit/levers.csv")
-    ap.add_argument("--variant", default="full", choices=("full", "no_covariance", "no_uncertainty"))
+    ap.add_argument("--variant", default="full", choices=sorted(VARIANT_OBS))
     ap.add_argument("--base", default="", help="what the defaults were when these rows ran")
     args = ap.parse_args()
     names = args.only or list(LEVERS)
@@ -84,14 +134,13 @@ def main() -> None:
     base = load_params(TrainPursuitParams, "train.pursuit")
     scenarios = {k: np.asarray(v) for k, v in
                  artifacts.read("simulate/pursuit_train", SCENARIO_SCHEMA).to_pydict().items()}
-    n = len(names)
-    with ProcessPoolExecutor(args.jobs) as pool:
-        rows = []
-        for row in pool.map(run, names, [game] * n, [base] * n, [scenarios] * n, [args.variant] * n,
-                            [args.base] * n):
-            rows.append(row)
-            print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items() if k != "curve"},
-                  flush=True)
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+
+    def show(_: int, row: dict) -> None:
+        print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items() if k != "curve"}, flush=True)
+
+    rows = run_jobs(run, names, game, base, scenarios, args.variant, args.base, executor=args.executor,
+                    threads=base.torch_threads, on_done=show)
     table = pd.DataFrame(rows)
     if os.path.exists(args.out) and args.only:
         old = pd.read_csv(args.out)

@@ -265,13 +265,18 @@ class PursuitScenarioParams:
                 f"got {self.pursuer_initial_speed_low}")
 
 
+# The DDPG variants (stages.train.ddpg.VARIANT_OBS names what each observes) and the guidance laws a
+# residual policy may start from (stages.simulate.baselines.make_baselines).
+PURSUIT_VARIANTS = ("full", "no_covariance", "no_uncertainty", "residual")
+PURSUIT_LAWS = ("bearing", "bearing_full_speed", "intercept", "pn")
+
+
 @dataclasses.dataclass(frozen=True)
 class BaselineParams:
     """record.pursuit.baselines: the classical guidance laws."""
 
     policies: tuple[str, ...] = spec(
-        ("bearing", "bearing_full_speed", "intercept", "pn"),
-        choices=("bearing", "bearing_full_speed", "intercept", "pn"),
+        PURSUIT_LAWS, choices=PURSUIT_LAWS,
         doc="which baselines play the test scenarios")
     pn_gain: float = spec(3.0, gt=0, doc="proportional-navigation gain N")
 
@@ -283,10 +288,9 @@ class RecordPursuitParams:
     batch_size: int = spec(5000, ge=1, doc="games simulated at once")
     save_steps: bool = spec(True, doc="write the per-step table (large at full scale)")
     baselines: BaselineParams = spec(BaselineParams(), doc="classical baselines")
-    ddpg_variants: tuple[str, ...] = spec(("full", "no_covariance", "no_uncertainty"),
-                                          choices=("full", "no_covariance", "no_uncertainty"),
+    ddpg_variants: tuple[str, ...] = spec(("full", "no_covariance", "no_uncertainty"), choices=PURSUIT_VARIANTS,
                                           doc="trained DDPG variants that play (data/train/pursuit_<v>.zip)")
-    activations_variant: str = spec("full", choices=("full", "no_covariance", "no_uncertainty"),
+    activations_variant: str = spec("full", choices=PURSUIT_VARIANTS,
                                     doc="the DDPG variant whose 702 actor activations are recorded")
     ddpg_batch_size: int = spec(1000, ge=1, doc="games at once for DDPG (bounds the activations in memory)")
     gallery_wins: int = spec(17, ge=0, doc="DDPG wins drawn in the trajectories figure (Figure 13)")
@@ -295,6 +299,23 @@ class RecordPursuitParams:
     distance_bins: tuple[float, ...] = spec((0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0), ge=0,
                                             doc="bin edges of initial distance (m)")
     angle_bins: int = spec(12, ge=2, doc="number of bins of initial angle over [−π, π]")
+    seed_variants: tuple[str, ...] = spec((), choices=PURSUIT_VARIANTS,
+                                          doc="variants whose every trained seed (train.pursuit.seed and "
+                                              "extra_seeds) plays the test games for the over-seeds table")
+    seed_differences: tuple[str, ...] = spec((), doc="paired differences over seeds and scenarios, each "
+                                                     "'<a>_minus_<b>' (a a seed variant; b a seed variant or "
+                                                     "a baseline, whose one deterministic run pairs every seed)")
+    bootstrap: int = spec(2000, ge=100, doc="bootstrap draws of the over-seeds intervals")
+    bootstrap_seed: int = spec(0, ge=0, doc="seed of the bootstrap draws")
+    confidence: float = spec(0.95, gt=0, lt=1, doc="coverage of the over-seeds intervals")
+
+    def __post_init__(self) -> None:
+        for pair in self.seed_differences:
+            a, sep, b = pair.partition("_minus_")
+            if not sep or a not in self.seed_variants or b not in (*self.seed_variants, *self.baselines.policies):
+                raise ParamsError(f"params.yaml: record.pursuit.seed_differences entries must be '<a>_minus_<b>' "
+                                  f"with a in seed_variants {list(self.seed_variants)} and b a seed variant or a "
+                                  f"baseline {list(self.baselines.policies)}, got {pair!r}")
 
 
 # --------------------------------------------------------------------------------------------
@@ -512,10 +533,36 @@ class RecordObstacleParams:
 
 
 @dataclasses.dataclass(frozen=True)
-class TrainPursuitParams:
-    """train.pursuit: SB3 DDPG on the train scenarios (Table 8); one model per variant."""
+class ResidualParams:
+    """train.pursuit.residual: the residual variant (Silver et al. 2018; Johannink et al. 2019): the action
+    is a guidance law's command from the Kalman estimate plus a learned, bounded correction."""
 
-    seed: int = spec(0, ge=0, doc="seed of SB3, the envs and the noise")
+    law: str = spec("intercept", choices=PURSUIT_LAWS, doc="the guidance law under the correction")
+    bound: float = spec(0.5, gt=0, le=2, doc="the correction's bound as a share of each action's half-range "
+                                             "(max_accel, ω·dt): 1 lets it cancel the law's command, 2 "
+                                             "reach any action from any command")
+    init_scale: float = spec(0.0, ge=0, le=1, doc="the actor's output layer starts at this times SB3's "
+                                                  "initialisation (0: a zero correction, so the untrained "
+                                                  "agent plays the law)")
+    keep_law: bool = spec(False, doc="validate the untrained agent (step 0: the law itself) too, so keep_best "
+                                     "may keep it")
+    critic_burn_in: int = spec(0, ge=0, doc="env steps after learning_starts during which only the critic "
+                                            "learns (the actor's learning rate is 0): the burn-in of Silver "
+                                            "et al. 2018, so a still-random critic does not steer the "
+                                            "correction away from the law")
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainPursuitParams:
+    """train.pursuit: SB3 DDPG on the train scenarios (Table 8); one model per (variant, seed)."""
+
+    seed: int = spec(0, ge=0, doc="seed of SB3, the envs and the noise of the named agents "
+                                  "(data/train/pursuit_<variant>.zip, which the later stages read)")
+    extra_seeds: tuple[int, ...] = spec((), ge=0, doc="further seeds of the variants in seed_variants, for "
+                                                      "the over-seeds table (data/train/pursuit_seeds/)")
+    seed_variants: tuple[str, ...] = spec(("full", "no_covariance", "residual"), choices=PURSUIT_VARIANTS,
+                                          doc="variants trained on every seed; the others on `seed` alone")
+    residual: ResidualParams = spec(ResidualParams(), doc="the residual variant")
     total_timesteps: int = spec(300_000, ge=1, doc="env steps of training (the seed: 30,000 episodes)")
     learning_starts: int = spec(10_000, ge=0, doc="warm-up env steps before the first update")
     warmup_policy: str = spec("random", choices=("random", "bearing", "bearing_full_speed", "intercept", "pn"),
@@ -574,6 +621,17 @@ class TrainPursuitParams:
     def __post_init__(self) -> None:
         if len(self.hidden) != 2:
             raise ParamsError(f"params.yaml: train.pursuit.hidden must list 2 widths, got {list(self.hidden)}")
+        if self.seed in self.extra_seeds or len(set(self.extra_seeds)) != len(self.extra_seeds):
+            raise ParamsError(f"params.yaml: train.pursuit.extra_seeds must be distinct and differ from seed "
+                              f"({self.seed}), got {list(self.extra_seeds)}")
+        if len(set(self.seed_variants)) != len(self.seed_variants):
+            raise ParamsError(f"params.yaml: train.pursuit.seed_variants lists a variant twice: "
+                              f"{list(self.seed_variants)}")
+
+    @property
+    def seeds(self) -> tuple[int, ...]:
+        """Every seed of the over-seeds table, the named agents' first."""
+        return (self.seed, *self.extra_seeds)
 
 
 # --------------------------------------------------------------------------------------------

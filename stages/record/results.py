@@ -222,3 +222,79 @@ def plot_trajectories(steps: pd.DataFrame, game_ids: list[int], game_params, tit
     fig.suptitle(title)
     fig.tight_layout()
     return fig
+
+
+def seed_bootstrap(wins: dict[str, np.ndarray], strata: np.ndarray, params: RecordPursuitParams,
+                   seeds: list[int], baselines: dict[str, np.ndarray] | None = None) -> dict:
+    """Test captures over training seeds with bootstrap intervals, and paired differences.
+
+    ``wins[v]`` is variant v's (seeds × games) bool matrix, rows in the order of ``seeds`` (the same
+    seeds for every variant), columns the test games in one order; ``baselines[b]`` a law's (games,)
+    wins (deterministic: one run pairs every seed); ``strata`` a label per game.
+
+    The interval is our own two-way bootstrap (rliable 1.2 needs arch < 8, whose 7.x release does not
+    import beside pandas 3): each draw resamples the seeds with replacement, and the games with
+    replacement *within each stratum* — capturable or not, so every draw keeps the test set's
+    1,631-game bound —, and takes the mean over the drawn seeds of the captures on the drawn games;
+    the interval is the percentile one at ``params.confidence`` over ``params.bootstrap`` draws.
+    A difference ``a_minus_b`` is paired: the same drawn games and the same drawn seed positions for
+    both, so scenario and seed luck cancel. The point estimates are on the test set as it is: the
+    mean over seeds of each seed's captures.
+    """
+    baselines = baselines or {}
+    rng = np.random.default_rng(params.bootstrap_seed)
+    n_games, n_seeds, draws = len(strata), len(seeds), params.bootstrap
+    counts = np.zeros((draws, n_games))
+    rows = np.arange(draws)[:, None]
+    for label in np.unique(strata):
+        idx = np.flatnonzero(strata == label)
+        np.add.at(counts, (rows, idx[rng.integers(0, len(idx), (draws, len(idx)))]), 1.0)
+    pick = rng.integers(0, n_seeds, (draws, n_seeds))           # the drawn seed positions, shared
+    lo_q, hi_q = 100 * (1 - params.confidence) / 2, 100 * (1 + params.confidence) / 2
+
+    def drawn(name: str) -> np.ndarray:
+        """Per draw, the mean over the drawn seeds of the captures on the drawn games."""
+        if name in wins:
+            per_seed = counts @ wins[name].T.astype(float)        # (draws, seeds)
+            return np.take_along_axis(per_seed, pick, axis=1).mean(1)
+        return counts @ baselines[name].astype(float)
+
+    def point(name: str) -> float:
+        return float(wins[name].sum(1).mean()) if name in wins else float(baselines[name].sum())
+
+    def interval(est: float, dist: np.ndarray) -> dict:
+        return {"mean": est, "ci_low": float(np.percentile(dist, lo_q)), "ci_high": float(np.percentile(dist, hi_q))}
+
+    out: dict = {"seeds": [int(s) for s in seeds], "bootstrap": draws, "confidence": params.confidence,
+                 "variants": {}, "differences": {}}
+    for name, w in wins.items():
+        per_seed = w.sum(1)
+        row = {"per_seed": {str(s): int(c) for s, c in zip(seeds, per_seed)}, **interval(point(name), drawn(name))}
+        row["seeds_above"] = {b: int((per_seed > bw.sum()).sum()) for b, bw in baselines.items()}
+        out["variants"][name] = row
+    for pair in params.seed_differences:
+        a, _, b = pair.partition("_minus_")
+        if a in wins and (b in wins or b in baselines):
+            diff = drawn(a) - drawn(b)
+            out["differences"][pair] = {**interval(point(a) - point(b), diff),
+                                        "share_of_draws_above_0": float((diff > 0).mean())}
+    return out
+
+
+def plot_seed_captures(over: dict, baselines: dict[str, int], bound: int) -> plt.Figure:
+    """Each variant's test captures per seed, its mean and interval, beside the laws and the bound."""
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    names = list(over["variants"])
+    for i, name in enumerate(names):
+        row = over["variants"][name]
+        ax.plot([i] * len(row["per_seed"]), list(row["per_seed"].values()), "o", color="C0", alpha=0.6, ms=4)
+        ax.errorbar([i], [row["mean"]], yerr=[[row["mean"] - row["ci_low"]], [row["ci_high"] - row["mean"]]],
+                    fmt="s", color="k", capsize=4)
+    for j, (name, captures) in enumerate(baselines.items()):
+        ax.axhline(captures, color=f"C{j + 1}", ls=":", label=name)
+    ax.axhline(bound, color="k", ls="--", label="capturable (bound)")
+    ax.set_xticks(range(len(names)), names)
+    ax.set_ylabel("test captures")
+    ax.legend(fontsize=7)
+    ax.set_title(f"Captures over {len(over['seeds'])} seeds, {100 * over['confidence']:.0f} % intervals")
+    return fig

@@ -5,6 +5,7 @@ Pure over in-memory scenarios: the stage entry (``stages.train.pursuit``) reads 
 from __future__ import annotations
 
 import dataclasses
+import io
 import logging
 import time
 import zipfile
@@ -21,42 +22,145 @@ from stable_baselines3.common.env_util import make_vec_env
 from stable_baselines3.common.noise import NormalActionNoise, OrnsteinUhlenbeckActionNoise, VectorizedActionNoise
 from stable_baselines3.common.vec_env import DummyVecEnv
 
-from stages.params import BaselineParams, GameParams, TrainPursuitParams
-from stages.simulate.play import play_games
+from stages.params import BaselineParams, GameParams, ResidualParams, TrainPursuitParams
+from stages.simulate import dynamics as dyn
+from stages.simulate.play import Policy, play_games
 from stages.simulate.baselines import make_baselines
 from stages.simulate.env import PursuitEnv
 from stages.simulate.games import OBS_DIM, OBS_LAYOUT, ObsKind
-from stages.train.pursuit_policy import PursuitFeatures, PursuitPolicy
+from stages.train.pursuit_policy import RESIDUAL_LAYOUT, PursuitFeatures, PursuitPolicy
 
 log = logging.getLogger(__name__)
 
-# full: the text's agent; no_covariance: the same without the 10 covariance entries (the ablation of
-# the uncertainty information alone); no_uncertainty: the text's 4-d positions-only variant.
+# What each variant reads from the simulator. full: the text's agent; no_covariance: the same without
+# the 10 covariance entries (the ablation of the uncertainty information alone); no_uncertainty: the
+# text's 4-d positions-only variant; residual: the full observation and a guidance law's command on
+# it, acting a correction to that command (the residual section below).
 VARIANT_OBS: dict[str, ObsKind] = {"full": "full", "no_covariance": "no_covariance",
-                                   "no_uncertainty": "no_uncertainty"}
+                                   "no_uncertainty": "no_uncertainty", "residual": "full"}
+RESIDUAL_VARIANTS = frozenset({"residual"})
+
+
+def model_obs_dim(variant: str) -> int:
+    """Columns of the observation the variant's SB3 model takes."""
+    return RESIDUAL_LAYOUT.dim if variant in RESIDUAL_VARIANTS else OBS_DIM[VARIANT_OBS[variant]]
 
 
 class ModelFileError(ValueError):
     """A saved policy cannot be used: corrupt, not an SB3 zip, or for another observation size."""
 
 
+# -- the residual variant --------------------------------------------------------------------------
+# Residual policy learning (Silver et al. 2018; Johannink et al. 2019): a guidance law's command from
+# the Kalman estimate plus a learned, bounded correction. Legend: o the simulator's ``full``
+# observation (18), c = law(o) the law's command (accel, φ), δ the correction (the agent's action, in
+# a box of ``bound`` × each action's half-range), a = clip(c + δ) the action played. The agent
+# observes [o, c] (20 columns: the law's command beside the target estimate and its covariance) and
+# acts δ, so SB3's DDPG is unchanged. The same two functions (residual_observation, residual_action)
+# serve the training env (ResidualEnv) and the batched simulator's policy (DDPGPolicy with a law):
+# training and evaluation play one policy.
+
+
+def make_law(params: ResidualParams, game: GameParams) -> Policy:
+    """The guidance law under the correction (it reads the ``full`` observation)."""
+    return make_baselines(BaselineParams(policies=(params.law,)), game)[0]
+
+
+def correction_bounds(params: ResidualParams, game: GameParams) -> tuple[np.ndarray, np.ndarray]:
+    """The correction's box: ± bound × each action's half-range (the action box is symmetric)."""
+    _, high = dyn.action_bounds(game)
+    return -params.bound * high, params.bound * high
+
+
+def residual_observation(obs: np.ndarray, law: Policy) -> np.ndarray:
+    """[o, law(o)] for ``full`` observations (N, 18): (N, 20)."""
+    obs = np.asarray(obs, dtype=np.float64)
+    return np.concatenate([obs, law.act(obs)], axis=-1)
+
+
+def residual_action(obs: np.ndarray, correction: np.ndarray, game: GameParams) -> np.ndarray:
+    """The law's command in ``obs`` (N, 20) plus the correction (N, 2), clipped to the action box
+    (the actuator saturates, as the env does with any action)."""
+    low, high = dyn.action_bounds(game)
+    return np.clip(np.asarray(obs)[:, RESIDUAL_LAYOUT.command] + np.asarray(correction, dtype=np.float64), low, high)
+
+
+class ResidualEnv(gym.Wrapper):
+    """A pursuit env with ``full`` observations seen as [o, law(o)] and a correction for action.
+
+    The action space is the correction's box; the observation space has 20 columns. Everything
+    else (rewards, episode end, info, env methods such as the curriculum's) is the wrapped env's.
+    """
+
+    def __init__(self, env: gym.Env, params: ResidualParams, game: GameParams):
+        super().__init__(env)
+        if env.unwrapped.obs_kind != "full":
+            raise ValueError(f"the residual policy needs the full observation, got {env.unwrapped.obs_kind!r}")
+        self.law, self.game = make_law(params, game), game
+        low, high = correction_bounds(params, game)
+        self.action_space = gym.spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)
+        self.observation_space = gym.spaces.Box(-np.inf, np.inf, (RESIDUAL_LAYOUT.dim,), dtype=np.float32)
+        self._obs: np.ndarray | None = None
+
+    def _observe(self) -> np.ndarray:
+        # From the game's float64 state, not the env's float32 copy: the command (and so the action
+        # played) is then bit for bit the batched simulator's.
+        self._obs = residual_observation(self.env.unwrapped.games.observe("full", slice(0, 1)), self.law)
+        return self._obs[0].astype(np.float32)
+
+    def reset(self, **kwargs):
+        _, info = self.env.reset(**kwargs)
+        return self._observe(), info
+
+    def step(self, action):
+        if self._obs is None:
+            raise RuntimeError("call reset() before step()")
+        played = residual_action(self._obs, np.asarray(action, dtype=np.float64).reshape(1, 2), self.game)[0]
+        _, reward, terminated, truncated, info = self.env.step(played)
+        return self._observe(), reward, terminated, truncated, info
+
+
 @dataclass
 class DDPGPolicy:
-    """The policy interface of the baselines over an SB3 DDPG model (deterministic actor)."""
+    """The policy interface of the baselines over an SB3 DDPG model (deterministic actor).
+
+    With a ``law`` (the residual variant) the actor sees [o, law(o)] and its action is a correction
+    added to the law's command (the residual section above); ``obs_kind`` is what the simulator gives.
+    """
 
     name: str
     model: TD3
     obs_kind: ObsKind
+    law: Policy | None = None
+    game: GameParams | None = None
 
     @property
     def actor(self) -> th.nn.Module:
         return self.model.policy.actor
 
     def act(self, obs: np.ndarray) -> np.ndarray:
+        if self.law is not None:
+            obs = residual_observation(obs, self.law)
         self.actor.set_training_mode(False)
         with th.no_grad():
             scaled = self.actor(th.as_tensor(obs, dtype=th.float32)).numpy()
-        return self.model.policy.unscale_action(scaled).astype(np.float64)
+        action = self.model.policy.unscale_action(scaled).astype(np.float64)
+        return action if self.law is None else residual_action(obs, action, self.game)
+
+
+def make_policy(name: str, model: TD3, variant: str, game: GameParams,
+                residual: ResidualParams | None = None) -> DDPGPolicy:
+    """The batched simulator's policy for ``variant``'s model; the residual one's law comes from
+    ``residual`` or else the params saved with the model."""
+    if variant not in RESIDUAL_VARIANTS:
+        return DDPGPolicy(name, model, VARIANT_OBS[variant])
+    if residual is None:
+        saved = getattr(model, "residual_params", None)
+        if saved is None:
+            raise ValueError(f"the {variant!r} variant plays a law plus a correction: give its ResidualParams "
+                             "(the model holds none)")
+        residual = ResidualParams(**saved)
+    return DDPGPolicy(name, model, VARIANT_OBS[variant], law=make_law(residual, game), game=game)
 
 
 class GuidedDDPG(TD3):
@@ -72,15 +176,30 @@ class GuidedDDPG(TD3):
     """
 
     warmup_policy: Any = None
+    residual_law: Any = None     # the residual variant's law: the warm-up acts the correction to it
+    # The residual variant's params (a dict, saved in the zip's data): a loaded model rebuilds its law.
+    residual_params: dict[str, Any] | None = None
+    actor_starts: int = 0        # env steps before which only the critic learns (residual.critic_burn_in)
+
+    def _update_learning_rate(self, optimizers: Any) -> None:
+        """SB3's schedule, then a zero actor learning rate while the critic burns in: Adam with lr 0
+        leaves the actor (and so its polyak target) exactly as it is, the critic learns as usual."""
+        super()._update_learning_rate(optimizers)
+        if self.num_timesteps < self.actor_starts:
+            for group in self.actor.optimizer.param_groups:
+                group["lr"] = 0.0
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "warmup_policy"]
+        return [*super()._excluded_save_params(), "warmup_policy", "residual_law"]
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
         if self.warmup_policy is None or self.num_timesteps >= learning_starts:
             return super()._sample_action(learning_starts, action_noise, n_envs)
         obs = np.concatenate([e.unwrapped.games.observe("full", slice(0, 1)) for e in self.env.envs])
-        scaled = self.policy.scale_action(self.warmup_policy.act(obs))
+        action = self.warmup_policy.act(obs)
+        if self.residual_law is not None:   # the correction that plays the warm-up law (within its bound)
+            action = action - self.residual_law.act(obs)
+        scaled = np.clip(self.policy.scale_action(action), -1, 1)
         if action_noise is not None:
             scaled = np.clip(scaled + action_noise(), -1, 1)
         return self.policy.unscale_action(scaled), scaled
@@ -101,7 +220,7 @@ def split_validation(scenarios: dict[str, np.ndarray], n_val: int, n_select: int
     return train, val, select
 
 
-def capture_rate(policy: "DDPGPolicy", scenarios: dict[str, np.ndarray], game: GameParams) -> float:
+def capture_rate(policy: Policy, scenarios: dict[str, np.ndarray], game: GameParams) -> float:
     """Share of ``scenarios`` the policy captures (batched simulator, no step records)."""
     games = play_games(policy, scenarios, game, record_steps=False).games
     return float((games["outcome"] == "win").mean())
@@ -136,18 +255,29 @@ def training_game(params: TrainPursuitParams, game: GameParams) -> GameParams:
                                loss_penalty=params.loss_penalty, shaping_gamma=params.gamma)
 
 
-def make_model(params: TrainPursuitParams, game: GameParams, obs_kind: ObsKind,
+def make_model(params: TrainPursuitParams, game: GameParams, variant: str,
                train_scenarios: dict[str, np.ndarray]) -> GuidedDDPG:
-    """DDPG (or TD3, by its levers) with the Table 8 policy on ``n_envs`` envs over the train scenarios."""
+    """DDPG (or TD3, by its levers) with the Table 8 policy on ``n_envs`` envs over the train scenarios.
+
+    The residual variant's actor starts with its output layer scaled by ``residual.init_scale``
+    (0: zero weights and bias, so tanh(0) = 0 and the untrained agent plays the law exactly).
+    """
     train_game = training_game(params, game)
     scale = params.reward_scale
+    obs_kind = VARIANT_OBS[variant]
+    residual = variant in RESIDUAL_VARIANTS
 
     def make_env() -> gym.Env:
         env = PursuitEnv(game=train_game, obs_kind=obs_kind, scenarios=train_scenarios)
+        if residual:
+            env = ResidualEnv(env, params.residual, train_game)
         return gym.wrappers.TransformReward(env, lambda r: r * scale)
 
     env = make_vec_env(make_env, n_envs=params.n_envs, seed=params.seed, vec_env_cls=DummyVecEnv)
     transform = params.obs_transform if OBS_LAYOUT[obs_kind].has_velocity else "scaled"
+    features_kwargs: dict[str, Any] = {"transform": transform}
+    if residual:
+        features_kwargs["command_scale"] = tuple(float(x) for x in dyn.action_bounds(game)[1])
     model = GuidedDDPG(
         PursuitPolicy, env,
         learning_rate=_learning_rate(params), buffer_size=params.buffer_size,
@@ -157,11 +287,20 @@ def make_model(params: TrainPursuitParams, game: GameParams, obs_kind: ObsKind,
         policy_kwargs={"net_arch": list(params.hidden), "batch_norm": params.batch_norm,
                        "n_critics": 2 if params.twin_critics else 1,
                        "features_extractor_class": PursuitFeatures,
-                       "features_extractor_kwargs": {"transform": transform}},
+                       "features_extractor_kwargs": features_kwargs},
         seed=params.seed, device="cpu", verbose=0, **_td3_levers(params),
     )
     if params.warmup_policy != "random":
         model.warmup_policy = make_baselines(BaselineParams(policies=(params.warmup_policy,)), game)[0]
+    if residual:
+        model.actor_starts = params.learning_starts + params.residual.critic_burn_in
+        model.residual_law = make_law(params.residual, game)
+        model.residual_params = dataclasses.asdict(params.residual)
+        out = model.policy.actor.mu.out
+        with th.no_grad():
+            out.weight.mul_(params.residual.init_scale)
+            out.bias.mul_(params.residual.init_scale)
+        model.policy.actor_target.load_state_dict(model.policy.actor.state_dict())
     return model
 
 
@@ -218,17 +357,21 @@ class ValidationCallback(BaseCallback):
     """Every ``every`` env steps: captures on the fixed validation games (batched simulator),
     mean recent training return, wall time; keeps the best policy's weights."""
 
-    def __init__(self, val: dict[str, np.ndarray], game: GameParams, obs_kind: ObsKind, every: int,
+    def __init__(self, val: dict[str, np.ndarray], game: GameParams, make: Callable[[TD3], Policy], every: int,
                  keep_best: bool, on_eval: Callable[[dict[str, float]], None] | None = None,
-                 progress: Callable[[int], None] | None = None):
+                 progress: Callable[[int], None] | None = None, at_start: bool = False):
         super().__init__()
-        self.val, self.game, self.obs_kind, self.every = val, game, obs_kind, every
-        self.keep_best, self.on_eval, self.progress = keep_best, on_eval, progress
+        self.val, self.game, self.make, self.every = val, game, make, every
+        self.keep_best, self.on_eval, self.progress, self.at_start = keep_best, on_eval, progress, at_start
         self.log = TrainingLog()
         self.returns: list[float] = []
         self.t0 = time.perf_counter()
         self._next = every
         self._last_steps = 0
+
+    def _on_training_start(self) -> None:
+        if self.at_start:
+            self.evaluate()
 
     def _on_step(self) -> bool:
         for info in self.locals.get("infos", []):
@@ -247,8 +390,7 @@ class ValidationCallback(BaseCallback):
             self.evaluate()
 
     def evaluate(self) -> None:
-        policy = DDPGPolicy("val", self.model, self.obs_kind)
-        games = play_games(policy, self.val, self.game, record_steps=False).games
+        games = play_games(self.make(self.model), self.val, self.game, record_steps=False).games
         rate = float((games["outcome"] == "win").mean())
         row = {"step": self.num_timesteps, "wall_min": (time.perf_counter() - self.t0) / 60,
                "val_capture_rate": rate, "val_captures": int((games["outcome"] == "win").sum()),
@@ -269,22 +411,27 @@ def train_ddpg(params: TrainPursuitParams, game: GameParams, variant: str, scena
                progress: Callable[[int], None] | None = None) -> tuple[GuidedDDPG, TrainingLog]:
     """Train one variant; returns the model (best validation weights if ``keep_best``) and its log."""
     th.set_num_threads(params.torch_threads)
-    obs_kind = VARIANT_OBS[variant]
     train, val, select = split_validation(scenarios, params.eval_games, params.select_games)
-    model = make_model(params, game, obs_kind, train)
-    callback = ValidationCallback(val, game, obs_kind, params.eval_every, params.keep_best, on_eval, progress)
+    model = make_model(params, game, variant, train)
+
+    def make(m: TD3, name: str = "val") -> DDPGPolicy:
+        return make_policy(name, m, variant, game, params.residual)
+
+    callback = ValidationCallback(val, game, make, params.eval_every, params.keep_best, on_eval, progress,
+                                  at_start=variant in RESIDUAL_VARIANTS and params.residual.keep_law)
     schedule = ScheduleCallback(params, float(np.max(train["target_speed"])))
     model.learn(total_timesteps=params.total_timesteps, callback=CallbackList([schedule, callback]))
     if params.keep_best and callback.log.best_state is not None:
         model.policy.load_state_dict(callback.log.best_state)
     if params.select_games:
-        callback.log.select_capture_rate = capture_rate(DDPGPolicy("select", model, obs_kind), select, game)
+        callback.log.select_capture_rate = capture_rate(make(model, "select"), select, game)
     return model, callback.log
 
 
-def load_policy(path: Path, name: str, obs_kind: ObsKind) -> DDPGPolicy:
-    """Load a saved DDPG zip; a clear error names the file if it is corrupt or for another
-    observation size."""
+def load_policy(path: Path, name: str, variant: str, game: GameParams | None = None) -> DDPGPolicy:
+    """Load a saved DDPG zip of ``variant`` (a key of VARIANT_OBS; the residual one also needs the game
+    params, for its law); a clear error names the file if it is corrupt or for another observation
+    size."""
     path = Path(path)
     if not path.exists():
         raise ModelFileError(f"{path}: model file not found (run the train stage: dvc repro)")
@@ -294,8 +441,48 @@ def load_policy(path: Path, name: str, obs_kind: ObsKind) -> DDPGPolicy:
         model = GuidedDDPG.load(path, device="cpu", custom_objects={"policy_class": PursuitPolicy})
     except Exception as exc:  # SB3 raises many kinds on a damaged zip
         raise ModelFileError(f"{path}: cannot load the SB3 model ({type(exc).__name__}: {exc})") from None
-    got = model.observation_space.shape[0]
-    if got != OBS_DIM[obs_kind]:
-        raise ModelFileError(f"{path}: model takes {got}-d observations, the {obs_kind!r} policy needs "
-                             f"{OBS_DIM[obs_kind]}-d")
-    return DDPGPolicy(name, model, obs_kind)
+    got, want = model.observation_space.shape[0], model_obs_dim(variant)
+    if got != want:
+        raise ModelFileError(f"{path}: model takes {got}-d observations, the {variant!r} policy needs {want}-d")
+    if variant in RESIDUAL_VARIANTS and game is None:
+        raise ValueError(f"{path}: the {variant!r} policy plays a law plus a correction: give the game params")
+    return make_policy(name, model, variant, game)
+
+
+@dataclass(frozen=True)
+class TrainJob:
+    """One training of the stage: a variant with a seed (``named``: the seed whose model later stages read)."""
+
+    variant: str
+    seed: int
+    named: bool
+
+
+@dataclass
+class JobResult:
+    """A finished training: the SB3 zip's bytes and the validation log (no weights kept beside them)."""
+
+    job: TrainJob
+    model_zip: bytes
+    log: TrainingLog
+
+
+def training_jobs(params: TrainPursuitParams, variants: tuple[str, ...]) -> list[TrainJob]:
+    """Every variant on ``params.seed``, then each of ``params.seed_variants`` on each extra seed: the
+    named agents (which the later stages wait for) come first."""
+    unknown = sorted(set(variants) - set(VARIANT_OBS))
+    if unknown:
+        raise ValueError(f"unknown variants {unknown}; known: {sorted(VARIANT_OBS)}")
+    jobs = [TrainJob(v, params.seed, True) for v in variants]
+    return jobs + [TrainJob(v, s, False) for s in params.extra_seeds for v in params.seed_variants if v in variants]
+
+
+def train_job(job: TrainJob, params: TrainPursuitParams, game: GameParams,
+              scenarios: dict[str, np.ndarray]) -> JobResult:
+    """Train ``job`` (a Ray task or a serial call: the result is the same); the model as zip bytes."""
+    one = dataclasses.replace(params, seed=job.seed, extra_seeds=())     # the params of this one training
+    model, history = train_ddpg(one, game, job.variant, scenarios)
+    history.best_state = None                  # already loaded into the model; not worth shipping twice
+    buf = io.BytesIO()
+    model.save(buf)
+    return JobResult(job, buf.getvalue(), history)

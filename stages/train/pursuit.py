@@ -1,16 +1,27 @@
-"""Stage train_pursuit@<variant>: SB3 DDPG on the train scenarios, one model per variant.
+"""Stage train_pursuit: SB3 DDPG on the train scenarios, one model per (variant, seed), the jobs run
+in parallel as Ray tasks (stages.train.jobs: local cores by default, a cluster by RAY_ADDRESS).
 
-    python -m stages.train.pursuit --variant full|no_covariance|no_uncertainty
+    python -m stages.train.pursuit [--variants full no_covariance ...] [--executor ray|serial]
+
+Every variant trains on ``train.pursuit.seed``: its model is the named agent that the later stages
+read. The variants of ``train.pursuit.seed_variants`` also train on each of ``extra_seeds``, for the
+over-seeds table of record_pursuit. One stage holds all the jobs, so Ray packs them onto the cores
+together (a stage per variant would leave cores idle at each variant's last round), and all of them
+depend on the one train.pursuit section anyway.
 
 Reads data/simulate/pursuit_train.parquet and params.yaml (simulate.pursuit.game, train.pursuit);
-writes data/train/pursuit_<variant>.zip (SB3 format, written atomically),
-metrics/train_pursuit_<variant>.json, the dvclive curves under plots/train_pursuit/<variant>/ and
-its validation log (captures against steps and wall time) as validation.csv there.
+writes, per variant, data/train/pursuit_<variant>.zip (SB3 format, written atomically),
+metrics/train_pursuit_<variant>.json, the dvclive curves under plots/train_pursuit/<variant>/, its
+validation log (captures against steps and wall time) as validation.csv there and every seed's as
+seeds.csv; the extra seeds' models as data/train/pursuit_seeds/<variant>_seed<seed>.zip; the wall
+times in data/train/pursuit_timings.json. The files are the same whichever executor ran the jobs.
 """
 from __future__ import annotations
 
 import argparse
 import logging
+import time
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -20,44 +31,92 @@ from tqdm import tqdm
 from stages import artifacts
 from stages.params import GameParams, TrainPursuitParams, load_params
 from stages.simulate.scenarios import SCENARIO_SCHEMA
-from stages.train.ddpg import VARIANT_OBS, train_ddpg
+from stages.train.ddpg import VARIANT_OBS, JobResult, train_job, training_jobs
+from stages.train.jobs import EXECUTORS, run_jobs
 
 log = logging.getLogger(__name__)
+TRAIN = artifacts.DATA_DIR / "train"
+SEEDS_DIR = TRAIN / "pursuit_seeds"
+PLOTS = artifacts.PLOTS_DIR / "train_pursuit"
+
+
+def seed_model_path(variant: str, seed: int) -> Path:
+    """Where an extra seed's model lives (the named seed's is data/train/pursuit_<variant>.zip)."""
+    return SEEDS_DIR / f"{variant}_seed{seed}.zip"
+
+
+def write_model(model_zip: bytes, path: Path) -> None:
+    """An SB3 zip, written atomically (a killed stage leaves the old file or none, never half of one)."""
+    with artifacts.atomic_path(path, suffix=".zip") as tmp:
+        tmp.write_bytes(model_zip)
+
+
+def write_named(result: JobResult, seeds: list[JobResult], params: TrainPursuitParams) -> None:
+    """The named agent's model, curves, validation log and metrics (with every seed's selection rate)."""
+    variant, rows = result.job.variant, result.log.rows
+    live_dir = PLOTS / variant
+    with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None) as live:
+        for row in rows:
+            live.step = row["step"]
+            for key in ("val_capture_rate", "wall_min", "train_return"):
+                live.log_metric(key, row[key], plot=True)
+    write_model(result.model_zip, TRAIN / f"pursuit_{variant}.zip")
+    artifacts.write_csv(pd.DataFrame(rows), live_dir / "validation.csv")
+    artifacts.write_csv(pd.concat([pd.DataFrame(r.log.rows).assign(seed=r.job.seed) for r in seeds],
+                                  ignore_index=True), live_dir / "seeds.csv")
+    last = rows[-1]
+    select = {str(r.job.seed): r.log.select_capture_rate for r in seeds}
+    artifacts.write_metrics(f"train_pursuit_{variant}", {
+        "steps": last["step"], "updates": last["updates"],
+        "best_val_capture_rate": result.log.best_capture_rate, "best_step": result.log.best_step,
+        "final_val_capture_rate": last["val_capture_rate"], "val_games": params.eval_games,
+        "select_capture_rate": result.log.select_capture_rate, "select_games": params.select_games,
+        "seeds": {"select_capture_rate": select,
+                  "best_step": {str(r.job.seed): r.log.best_step for r in seeds},
+                  "select_capture_rate_mean": float(np.mean(list(select.values())))},
+    })
 
 
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     ap = argparse.ArgumentParser(description=__doc__)
-    ap.add_argument("--variant", choices=sorted(VARIANT_OBS), required=True)
-    variant = ap.parse_args().variant
+    ap.add_argument("--variants", nargs="+", choices=sorted(VARIANT_OBS), default=list(VARIANT_OBS))
+    ap.add_argument("--executor", choices=EXECUTORS, default="ray",
+                    help="ray: parallel Ray tasks (local, or the cluster at RAY_ADDRESS); serial: one by one here")
+    args = ap.parse_args()
     game = load_params(GameParams, "simulate.pursuit.game")
     params = load_params(TrainPursuitParams, "train.pursuit")
     scenarios = {k: np.asarray(v) for k, v in
                  artifacts.read("simulate/pursuit_train", SCENARIO_SCHEMA).to_pydict().items()}
-    live_dir = artifacts.PLOTS_DIR / "train_pursuit" / variant
-    with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None) as live, \
-            tqdm(total=params.total_timesteps, desc=f"train {variant}", unit="step", mininterval=5) as bar:
-        def on_eval(row: dict) -> None:
-            live.step = row["step"]
-            for key in ("val_capture_rate", "wall_min", "train_return"):
-                live.log_metric(key, row[key], plot=True)
+    jobs = training_jobs(params, tuple(args.variants))
+    t0 = time.perf_counter()
+    with tqdm(total=len(jobs), desc="train_pursuit jobs", unit="job") as bar:
+        def done(i: int, result: JobResult) -> None:
+            bar.update(1)
+            log.info("%s seed %d: selection capture rate %.3f (best validation %.3f at step %d, %.1f min)",
+                     result.job.variant, result.job.seed, result.log.select_capture_rate,
+                     result.log.best_capture_rate, result.log.best_step, result.log.rows[-1]["wall_min"])
 
-        model, history = train_ddpg(params, game, variant, scenarios, on_eval=on_eval, progress=bar.update)
-    path = artifacts.DATA_DIR / "train" / f"pursuit_{variant}.zip"
-    with artifacts.atomic_path(path, suffix=".zip") as tmp:
-        model.save(tmp)
-    artifacts.write_csv(pd.DataFrame(history.rows), live_dir / "validation.csv")
-    last = history.rows[-1]
-    artifacts.write_metrics(f"train_pursuit_{variant}", {
-        "steps": last["step"], "updates": last["updates"],
-        "best_val_capture_rate": history.best_capture_rate, "best_step": history.best_step,
-        "final_val_capture_rate": last["val_capture_rate"], "val_games": params.eval_games,
-        "select_capture_rate": history.select_capture_rate, "select_games": params.select_games,
-    })
-    artifacts.write_json({"train_minutes": last["wall_min"]},          # wall clock: not a metric
-                         artifacts.DATA_DIR / "train" / f"pursuit_{variant}_timings.json")
-    log.info("saved %s (best validation capture rate %.3f at step %d)", path, history.best_capture_rate,
-             history.best_step)
+        results = run_jobs(train_job, jobs, params, game, scenarios, executor=args.executor,
+                           threads=params.torch_threads, on_done=done)
+    wall = (time.perf_counter() - t0) / 60
+    # Gathered only now, in job order: the same files whichever executor ran the jobs and in which order.
+    keep = {seed_model_path(r.job.variant, r.job.seed) for r in results if not r.job.named}
+    SEEDS_DIR.mkdir(parents=True, exist_ok=True)
+    for stale in set(SEEDS_DIR.glob("*.zip")) - keep:     # models of seeds no longer asked for
+        stale.unlink()
+    for r in results:
+        if not r.job.named:
+            write_model(r.model_zip, seed_model_path(r.job.variant, r.job.seed))
+    for r in results:
+        if r.job.named:
+            write_named(r, [s for s in results if s.job.variant == r.job.variant], params)
+    minutes = {f"{r.job.variant}_seed{r.job.seed}": r.log.rows[-1]["wall_min"] for r in results}
+    artifacts.write_json({"executor": args.executor, "jobs": len(jobs), "stage_minutes": wall,
+                          "job_minutes_sum": float(sum(minutes.values())), "job_minutes": minutes},
+                         TRAIN / "pursuit_timings.json")                  # wall clock: not a metric
+    log.info("%d trainings in %.1f min (%.1f job-minutes, %s)", len(jobs), wall, sum(minutes.values()),
+             args.executor)
 
 
 if __name__ == "__main__":

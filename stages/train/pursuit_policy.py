@@ -12,6 +12,7 @@ physical units and the 702 recorded activations are what the actor computes afte
 from __future__ import annotations
 
 from collections import OrderedDict
+from dataclasses import dataclass, field
 from typing import Any
 
 import gymnasium as gym
@@ -23,13 +24,25 @@ from stable_baselines3.common.policies import ContinuousCritic
 from torch import nn
 
 from stages.schemas import POLICY_ACTIVATION_DIM as ACTIVATION_DIM
-from stages.simulate.games import OBS_LAYOUT
+from stages.simulate.games import OBS_LAYOUT, ObsLayout
 
 # Hooked layers of the actor: 400 + 300 post-ReLU, 2 post-tanh = ACTIVATION_DIM activations (Figure 15).
 ACTIVATION_LAYERS = ("mu.relu1", "mu.relu2", "mu.tanh")
 
 # Physical scales for the network's inputs (m, m/s, m²).
 POS_SCALE, SPEED_SCALE, RANGE_SCALE = 1200.0, 8.0, 1000.0
+
+
+@dataclass(frozen=True)
+class ResidualLayout(ObsLayout):
+    """The residual variant's observation (stages.train.ddpg.ResidualEnv): the full layout plus the
+    guidance law's command (accel, φ) at ``command``."""
+
+    command: slice = field(default_factory=lambda: slice(18, 20))
+
+
+RESIDUAL_LAYOUT = ResidualLayout(20, target=OBS_LAYOUT["full"].target, cov=OBS_LAYOUT["full"].cov,
+                                 pursuer=OBS_LAYOUT["full"].pursuer)
 
 
 class PursuitFeatures(BaseFeaturesExtractor):
@@ -42,11 +55,14 @@ class PursuitFeatures(BaseFeaturesExtractor):
     has them (full: 18 features).
     ``scaled``: the raw observation divided by fixed physical scales (covariance on a signed log
     scale).
+    Either way the residual variant's law command (accel, φ; 20-d observations) comes last,
+    divided by ``command_scale`` (the action's half-range: max_accel, ω·dt), so it lies in [-1, 1].
     """
 
-    def __init__(self, observation_space: gym.spaces.Box, transform: str = "egocentric"):
+    def __init__(self, observation_space: gym.spaces.Box, transform: str = "egocentric",
+                 command_scale: tuple[float, float] | None = None):
         obs_dim = observation_space.shape[0]
-        layouts = {layout.dim: layout for layout in OBS_LAYOUT.values()}
+        layouts = {layout.dim: layout for layout in (*OBS_LAYOUT.values(), RESIDUAL_LAYOUT)}
         if obs_dim not in layouts:
             raise ValueError(f"no observation kind has {obs_dim} columns (known: {sorted(layouts)})")
         layout = layouts[obs_dim]
@@ -54,10 +70,16 @@ class PursuitFeatures(BaseFeaturesExtractor):
             raise ValueError(f"transform must be 'egocentric' or 'scaled', got {transform!r}")
         if transform == "egocentric" and not layout.has_velocity:
             raise ValueError(f"the egocentric transform needs velocities in the observation, got {obs_dim}-d")
+        self.command = getattr(layout, "command", None)
+        if self.command is not None and command_scale is None:
+            raise ValueError(f"{obs_dim}-d observations hold a law's command: give its command_scale")
         n_cov = 0 if layout.cov is None else 10
-        super().__init__(observation_space, features_dim=8 + n_cov if transform == "egocentric" else obs_dim)
+        n_command = 0 if self.command is None else 2
+        super().__init__(observation_space, features_dim=(8 + n_cov + n_command) if transform == "egocentric"
+                         else obs_dim)
         self.transform = transform
         self.layout = layout
+        self.command_scale = None if command_scale is None else tuple(float(x) for x in command_scale)
 
     @staticmethod
     def _signed_log(x: th.Tensor) -> th.Tensor:
@@ -73,8 +95,10 @@ class PursuitFeatures(BaseFeaturesExtractor):
         lay = self.layout
         target, pursuer = obs[:, lay.target], obs[:, lay.pursuer]
         cov = [] if lay.cov is None else [self._signed_log(obs[:, lay.cov])]
+        command = [] if self.command is None else \
+            [obs[:, self.command] / th.as_tensor(self.command_scale, dtype=obs.dtype)]
         if self.transform == "scaled":
-            return th.cat([*self._scaled_state(target), *cov, *self._scaled_state(pursuer)], dim=1)
+            return th.cat([*self._scaled_state(target), *cov, *self._scaled_state(pursuer), *command], dim=1)
         rel = target[:, :2] - pursuer[:, :2]
         u = pursuer[:, 2:4]
         speed = th.linalg.vector_norm(u, dim=1, keepdim=True)
@@ -89,7 +113,7 @@ class PursuitFeatures(BaseFeaturesExtractor):
         rel_body = body(rel)
         los = rel_body / rng.clamp_min(1e-6)  # the target's direction off the nose (cos, sin)
         return th.cat([rel_body / RANGE_SCALE, los, body(target[:, 2:4]) / SPEED_SCALE, speed / 2.0,
-                       rng / RANGE_SCALE, *cov], dim=1)
+                       rng / RANGE_SCALE, *cov, *command], dim=1)
 
 
 def mlp(in_dim: int, out_dim: int, hidden: tuple[int, int], batch_norm: bool, squash: bool) -> nn.Sequential:
@@ -154,10 +178,11 @@ class PursuitPolicy(TD3Policy):
         return {**super()._get_constructor_parameters(), "batch_norm": self.batch_norm}
 
 
-def actor_inputs(obs: np.ndarray, transform: str = "egocentric") -> np.ndarray:
+def actor_inputs(obs: np.ndarray, transform: str = "egocentric",
+                 command_scale: tuple[float, float] | None = None) -> np.ndarray:
     """What the actor's first layer sees for physical observations (N, obs_dim): the fixed
     :class:`PursuitFeatures` transform, as float32 (N, features)."""
     obs = np.asarray(obs)
     space = gym.spaces.Box(-np.inf, np.inf, (obs.shape[1],), dtype=np.float32)
     with th.no_grad():
-        return PursuitFeatures(space, transform)(th.as_tensor(obs, dtype=th.float32)).numpy()
+        return PursuitFeatures(space, transform, command_scale)(th.as_tensor(obs, dtype=th.float32)).numpy()

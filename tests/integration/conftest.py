@@ -1,7 +1,8 @@
 """The obstacle chain's artifacts, once per session, for the online tests (service, UI, parity).
 
-A temp copy of the repo with the tiny params, and the real ``dvc repro predict_obstacles`` in it
-(simulate → train → record → encode → cluster → predict on a few dozen 64 px frames).
+A temp copy of the repo with the tiny params, and the real ``dvc repro predict_obstacles encode_index``
+in it (simulate → train → record → encode → cluster → predict, and the bank's index, on a few dozen
+64 px frames).
 """
 from __future__ import annotations
 
@@ -18,5 +19,6 @@ OBSTACLE_CHAIN_TIMEOUT_S = 1800
 def tiny_obstacle_repo(tmp_path_factory) -> Path:
     root = copy_repo(tmp_path_factory.mktemp("online") / "repo")
     write_tiny_params(root)
-    dvc(root, "repro", "predict_obstacles", timeout=OBSTACLE_CHAIN_TIMEOUT_S)
+    # the chain and the memory bank's index (what the online service searches)
+    dvc(root, "repro", "predict_obstacles", "encode_index", timeout=OBSTACLE_CHAIN_TIMEOUT_S)
     return root

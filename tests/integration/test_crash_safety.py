@@ -1,5 +1,9 @@
-"""Crash safety: ``dvc repro predict_obstacles`` SIGKILLed over and over, then resumed, ends exactly
-where an uninterrupted run ends.
+"""Crash safety and determinism: ``dvc repro predict_obstacles`` SIGKILLed over and over, then
+resumed, ends exactly where an uninterrupted run ends.
+
+Every stage of the chain runs afresh in the copy (killed, resumed or restored from the copy's own
+run-cache), so the final check is also the determinism check: two runs of the same code on the same
+params lock the same hash for every output (the clusterer: by its fitted state, see below).
 
 The run is a fresh copy of the reference run's repo (the ``tiny_obstacle_repo`` fixture): its first
 commit (what ``copy_repo`` took from the worktree) and its tiny ``params.yaml``, so both runs have the
@@ -18,7 +22,7 @@ A kill whose moment never comes (the stage finished first) is not made; the repo
 After each kill, checked (``check_after_kill``):
 
 - every output of the chain (data, metrics, plots, dvclive) present is complete: byte-identical to
-  the reference run's (the chain is deterministic, test_determinism), or still the copy's initial
+  the reference run's (the chain is deterministic: the final check), or still the copy's initial
   git-tracked version of a metric/plot; Parquet outputs open with pyarrow (metadata, CAML schema
   tag, all rows). A stage whose dvc.lock entry is written has every output, complete. Exempt:
   dvclive's per-epoch logs of an unfinished train stage (they grow by design), and the clusterer
@@ -74,7 +78,6 @@ import pyarrow.parquet as pq
 import pytest
 import yaml
 
-from tests.integration.test_determinism import CHAIN, locked_outs
 from tests.integration.test_pipeline import DVC, _env, git_commit, run, status
 
 pytestmark = pytest.mark.slow
@@ -92,6 +95,16 @@ CACHE = Path(".dvc/cache/files/md5")
 MID_KILL_CAP_S = 12.0
 # outputs whose bytes differ between two clean runs: compared by their loaded fitted state
 NOT_BYTE_STABLE = {"data/cluster/obstacle_clusterer.joblib"}
+
+
+CHAIN = ("simulate_obstacles", "train_obstacles", "record_obstacles", "encode_obstacles", "cluster_obstacles",
+         "predict_obstacles")
+
+
+def locked_outs(root) -> dict[str, str]:
+    """``stage:path`` → md5 of every output of the chain in ``root``'s dvc.lock."""
+    lock = yaml.safe_load((root / "dvc.lock").read_text())["stages"]
+    return {f"{stage}:{o['path']}": o["md5"] for stage in CHAIN for o in lock[stage]["outs"]}
 
 
 # -- reference and copy -------------------------------------------------------------------------
@@ -463,10 +476,11 @@ def check_final(root: Path, ref_root: Path) -> None:
             got = dir_hash(path) if path.is_dir() else md5(path)
             assert got == o["md5"], f"{o['path']}: workspace hash {got} != dvc.lock {o['md5']}"
     ref, ours = locked_outs(ref_root), locked_outs(root)
-    assert set(ref) == set(ours)
+    assert set(ref) == set(ours) and len(ref) >= 15
     differ = sorted(k for k in ref if ref[k] != ours[k] and not (
         k.split(":", 1)[1] in NOT_BYTE_STABLE and same_model(root / k.split(":", 1)[1], ref_root / k.split(":", 1)[1])))
-    assert not differ, f"outputs that differ from the uninterrupted run: {differ}"
+    assert not differ, (f"outputs that differ from the uninterrupted run: {differ} (a stage that is not "
+                        "deterministic, or one that a kill left with a wrong output)")
 
 
 def kill_plan(ref: Reference, rng: random.Random) -> dict[str, list[tuple[str, float]]]:

@@ -163,6 +163,19 @@ def check_pursuit_artifacts(root: Path, params: dict) -> dict:
         assert metrics["captures"][policy] == wins
         assert 0 <= metrics["captures"][policy] <= metrics["capturable"]
         assert metrics["wins_outside_bound"][policy] == 0
+    # every seed of the seed variants on the test games, with intervals (issue 23)
+    train = params["train"]["pursuit"]
+    seeds = [train["seed"], *train.get("extra_seeds", [])]
+    seed_games = pd.read_parquet(root / "data/record/pursuit_seed_games.parquet")
+    for variant in params["record"]["pursuit"].get("seed_variants", []):
+        row = metrics["captures_over_seeds"][variant]
+        assert sorted(map(int, row["per_seed"])) == sorted(seeds)
+        assert row["ci_low"] <= row["mean"] <= row["ci_high"]
+        g = seed_games[seed_games["variant"] == variant]
+        assert sorted(set(g["seed"])) == sorted(seeds) and len(g) == len(seeds) * sim["n_test"]
+        named = games[games["policy"] == f"ddpg_{variant}"].sort_values("game_id")["outcome"].tolist()
+        if named:                                  # the named seed's games are the recorded agent's
+            assert g[g["seed"] == train["seed"]].sort_values("game_id")["outcome"].tolist() == named
     sim_metrics = json.loads((root / "metrics/simulate_pursuit.json").read_text())
     assert sim_metrics["test"]["games"] == sim["n_test"]
     for name in ("captures_by_target_speed", "captures_by_initial_distance", "captures_by_initial_angle"):

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import collections
 import io
+import math
 import os
 import signal
 import socket
@@ -265,11 +266,28 @@ def test_50_concurrent_clients_for_30_s_get_no_error(server, frames):
     assert counts["requests"] >= 2 * n_clients
 
 
-def _comparable(a: dict) -> dict:
-    """An answer without what may differ between a batch and one frame: the timings, the batch size
-    and p(blocked), whose float32 conv sums run in another order when frames share a forward pass
-    (compared apart, to 1e-6)."""
-    return {k: v for k, v in a.items() if k not in ("timings_ms", "batch_size", "p_blocked")}
+def assert_same_answer(a, b, where: str = "answer") -> None:
+    """Equal field by field: strings, counts and decisions exactly; numbers to float32 precision
+    (relative 1e-5), since torch's float32 sums run in another order when frames share a forward pass
+    (the classifier's, an MLP predictor's); SHAP values to 1e-3 (log-odds), since an MLP's
+    DeepExplainer (DeepLIFT's rescale rule, Δoutput / Δinput at each ReLU) magnifies them where a unit
+    sits near its kink: on the tiny run, p(blocked) moved by 3e-8 moved a SHAP value by 9e-5 (the
+    explainer itself gives identical rows identical values, one or many). The timings and the batch
+    size are not part of the answer."""
+    if isinstance(a, dict):
+        keys = set(a) - {"timings_ms", "batch_size"}
+        assert keys == set(b) - {"timings_ms", "batch_size"}, where
+        for k in keys:
+            assert_same_answer(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, (list, tuple)):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b)):
+            assert_same_answer(x, y, f"{where}[{i}]")
+    elif isinstance(a, float) and not isinstance(b, bool):
+        tol = {"rel_tol": 0.0, "abs_tol": 1e-3} if "shap" in where else {"rel_tol": 1e-5, "abs_tol": 1e-6}
+        assert math.isclose(a, b, **tol), f"{where}: {a} != {b}"
+    else:
+        assert a == b, f"{where}: {a!r} != {b!r}"
 
 
 def test_batched_answers_equal_one_at_a_time(server, frames):
@@ -300,9 +318,8 @@ def test_batched_answers_equal_one_at_a_time(server, frames):
         if max(a["batch_size"] for a in together) > 1:
             break
     assert max(a["batch_size"] for a in together) > 1, [a["batch_size"] for a in together]
-    for a, b in zip(alone, together):
-        assert _comparable(a) == _comparable(b)
-        assert abs(a["p_blocked"] - b["p_blocked"]) < 1e-6
+    for i, (a, b) in enumerate(zip(alone, together)):
+        assert_same_answer(a, b, f"frame {i}")
 
 
 # -- the Element Ingester ----------------------------------------------------------------------

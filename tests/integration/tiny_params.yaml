@@ -17,6 +17,8 @@ record:
       pn_gain: 3.0
     ddpg_batch_size: 60
     gallery_wins: 2
+    seed_variants: [full]                       # over two seeds (train.pursuit below)
+    seed_differences: [full_minus_intercept]
 
 # record_pursuit plays the trained DDPG variants too, so the pursuit e2e test trains them: a few hundred
 # steps, just enough to produce the models. A tiny_params_*.yaml of the train stage overrides these.
@@ -29,3 +31,5 @@ train:
     eval_every: 150
     eval_games: 5
     select_games: 5
+    extra_seeds: [4]          # one extra seed of one variant: the over-seeds table and the Ray jobs, small
+    seed_variants: [full]

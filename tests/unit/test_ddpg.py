@@ -5,18 +5,24 @@ from __future__ import annotations
 import dataclasses
 
 import numpy as np
+import pandas as pd
 import pyarrow.parquet as pq
 import pytest
 import torch as th
 
 from stages import artifacts
-from stages.params import GameParams, PursuitScenarioParams, TrainPursuitParams
+from stages.params import BaselineParams, GameParams, PursuitScenarioParams, ResidualParams, TrainPursuitParams
 from stages.record.activations import recording, write_by_game
 from stages.schemas import activation_schema, steps_table
 from stages.hooks import named_module
+from stages.simulate import dynamics as dyn
+from stages.simulate.baselines import make_baselines
+from stages.simulate.env import PursuitEnv
 from stages.simulate.play import play_games
 from stages.simulate.scenarios import make_scenario_sets
-from stages.train.ddpg import DDPGPolicy, ModelFileError, load_policy, make_model, split_validation, train_ddpg
+from stages.train.ddpg import (DDPGPolicy, ModelFileError, ResidualEnv, capture_rate, load_policy, make_model,
+                               make_policy, residual_action, split_validation, train_ddpg, training_jobs)
+from stages.train.jobs import run_jobs
 from stages.train.pursuit_policy import ACTIVATION_DIM, ACTIVATION_LAYERS
 
 GAME = GameParams(max_steps=60)
@@ -217,3 +223,106 @@ def test_batched_recording_equals_single_game_replay(model, scenarios, tmp_path)
                                    np.stack(alone_acts["activations"].to_numpy(zero_copy_only=False)).astype(float),
                                    atol=2e-3)
     assert len(table) == int((pa_steps["accel"].notna()).sum()), "one activation row per decision"
+
+
+# -- the residual variant (issue 23) -----------------------------------------------------------------
+RESIDUAL = dataclasses.replace(TINY, residual=ResidualParams(bound=0.5, init_scale=0.0))
+
+
+def test_untrained_residual_plays_the_law_exactly(scenarios):
+    model = make_model(RESIDUAL, GAME, "residual", scenarios["train"])
+    assert _linear_shapes(model.policy.actor.mu)[0] == (20, 400)     # 18 features + the law's command
+    policy = make_policy("ddpg_residual", model, "residual", GAME, RESIDUAL.residual)
+    law = make_baselines(BaselineParams(policies=("intercept",)), GAME)[0]
+    mine, theirs = play_games(policy, scenarios["test"], GAME), play_games(law, scenarios["test"], GAME)
+    pd.testing.assert_frame_equal(mine.games.drop(columns="policy"), theirs.games.drop(columns="policy"))
+    for a, b in zip(mine.steps, theirs.steps):
+        np.testing.assert_array_equal(a["accel"], b["accel"])
+        np.testing.assert_array_equal(a["dphi"], b["dphi"])
+
+
+def test_residual_correction_is_bounded_and_added_to_the_law(scenarios):
+    model = make_model(RESIDUAL, GAME, "residual", scenarios["train"])
+    high = dyn.action_bounds(GAME)[1]
+    np.testing.assert_allclose(model.action_space.high, 0.5 * high, rtol=1e-6)     # the correction's box
+    obs = np.zeros((2, 20))
+    obs[:, 18:20] = [[4.0, 0.1], [-4.0, -0.5]]
+    played = residual_action(obs, np.array([[1.0, 0.2], [-1.0, 0.05]]), GAME)
+    np.testing.assert_allclose(played, [[4.0, 0.3], [-4.0, -0.45]])                  # clipped to the action box
+
+
+def test_residual_env_plays_what_the_batched_policy_plays(scenarios):
+    """The env wrapper and the simulator's residual policy are one policy: the same actions, same end."""
+    params = dataclasses.replace(RESIDUAL, residual=ResidualParams(bound=0.5, init_scale=1.0))
+    model = make_model(params, GAME, "residual", scenarios["train"])
+    policy = make_policy("r", model, "residual", GAME, params.residual)
+    one = {k: np.asarray(v)[:1] for k, v in scenarios["test"].items()}
+    batch = play_games(policy, one, GAME).steps[0]
+    env = ResidualEnv(PursuitEnv(game=GAME, obs_kind="full"), params.residual, GAME)
+    obs, _ = env.reset(options={"scenario": {k: v[0] for k, v in one.items()}})
+    done, k = False, 0
+    while not done:
+        correction = policy.model.policy.unscale_action(
+            policy.actor(th.as_tensor(obs[None], dtype=th.float32)).detach().numpy())
+        played = residual_action(obs[None].astype(np.float64), correction, GAME)[0]
+        np.testing.assert_allclose(played, [batch["accel"][k], batch["dphi"][k]], atol=1e-5)
+        obs, _, done, _, info = env.step(correction[0])
+        k += 1
+    assert k == len(batch["step"]) - 1 and info["outcome"] in ("win", "max_dist_loss", "timeout_loss")
+
+
+def test_residual_keep_law_validates_the_law_at_step_0(scenarios):
+    params = dataclasses.replace(RESIDUAL, residual=ResidualParams(keep_law=True))
+    _, log = train_ddpg(params, GAME, "residual", scenarios["train"])
+    assert log.rows[0]["step"] == 0 and log.rows[0]["updates"] == 0
+    law = make_baselines(BaselineParams(policies=("intercept",)), GAME)[0]
+    _, val, _ = split_validation(scenarios["train"], params.eval_games, params.select_games)
+    assert log.rows[0]["val_capture_rate"] == capture_rate(law, val, GAME)
+
+
+def test_residual_save_load_rebuilds_its_law(scenarios, tmp_path):
+    params = dataclasses.replace(RESIDUAL, residual=ResidualParams(law="pn", bound=0.25, init_scale=1.0))
+    model = make_model(params, GAME, "residual", scenarios["train"])
+    model.save(tmp_path / "r.zip")
+    loaded = load_policy(tmp_path / "r.zip", "ddpg_residual", "residual", GAME)
+    assert loaded.law.name == "pn"
+    obs = np.random.default_rng(5).normal(0, 300, (4, 18))
+    np.testing.assert_allclose(loaded.act(obs), make_policy("x", model, "residual", GAME, params.residual).act(obs),
+                               atol=1e-6)
+    with pytest.raises(ValueError, match="game params"):
+        load_policy(tmp_path / "r.zip", "ddpg_residual", "residual")
+    with pytest.raises(ModelFileError, match="20-d"):
+        load_policy(tmp_path / "r.zip", "ddpg_full", "full")
+
+
+def test_training_jobs_put_the_named_agents_first():
+    params = dataclasses.replace(TINY, seed=3, extra_seeds=(4, 5), seed_variants=("full", "residual"))
+    jobs = training_jobs(params, ("full", "no_uncertainty", "residual"))
+    assert [(j.variant, j.seed, j.named) for j in jobs] == [
+        ("full", 3, True), ("no_uncertainty", 3, True), ("residual", 3, True),
+        ("full", 4, False), ("residual", 4, False), ("full", 5, False), ("residual", 5, False)]
+    with pytest.raises(ValueError, match="unknown variants"):
+        training_jobs(params, ("fancy",))
+
+
+def test_serial_jobs_return_in_order_with_capped_threads():
+    out = run_jobs(_threads_and_square, [3, 1, 2], 10, executor="serial", threads=1)
+    assert out == [(1, 9 + 10), (1, 1 + 10), (1, 4 + 10)]
+    with pytest.raises(ValueError, match="executor"):
+        run_jobs(_threads_and_square, [1], 0, executor="dask")
+
+
+def _threads_and_square(x: int, offset: int) -> tuple[int, int]:
+    return th.get_num_threads(), x * x + offset
+
+
+def test_critic_burn_in_leaves_the_actor_alone(scenarios):
+    params = dataclasses.replace(RESIDUAL, residual=ResidualParams(init_scale=1.0, critic_burn_in=1000),
+                                 learning_starts=50, total_timesteps=150)
+    model = make_model(params, GAME, "residual", scenarios["train"])
+    actor0 = {k: v.clone() for k, v in model.policy.actor.state_dict().items() if "running" not in k}
+    critic0 = {k: v.clone() for k, v in model.policy.critic.state_dict().items()}
+    model.learn(total_timesteps=150)
+    assert model._n_updates > 0
+    assert all(th.equal(v, model.policy.actor.state_dict()[k]) for k, v in actor0.items() if "num_batches" not in k)
+    assert not all(th.equal(v, model.policy.critic.state_dict()[k]) for k, v in critic0.items())

@@ -213,3 +213,34 @@ def test_missing_file(tmp_path):
 def test_build_rejects_unknown_key_directly():
     with pytest.raises(ParamsError, match=r"'simulate\.pursuit\.game\.speed'"):
         build(GameParams, {"speed": 3}, prefix="simulate.pursuit.game")
+
+
+# -- train.pursuit / record.pursuit: the residual variant and the over-seeds table (issue 23) ----
+@pytest.mark.parametrize("key, value, says", [
+    ("train.pursuit.residual.bound", 0.0, "> 0"),
+    ("train.pursuit.residual.bound", 2.5, "≤ 2"),
+    ("train.pursuit.residual.init_scale", -0.1, "≥ 0"),
+    ("train.pursuit.residual.law", "magic", "'intercept'"),
+    ("train.pursuit.seed_variants", ["full", "fancy"], "'residual'"),
+    ("train.pursuit.extra_seeds", [4, 3], "differ from seed"),
+    ("train.pursuit.extra_seeds", [4, 4], "distinct"),
+])
+def test_train_pursuit_residual_and_seed_errors(tmp_path, default_yaml, key, value, says):
+    from stages.params import TrainPursuitParams
+
+    msg = _error(tmp_path, _edit(default_yaml, key, value), TrainPursuitParams, "train.pursuit")
+    assert key.rsplit(".", 1)[-1] in msg and says in msg, msg
+
+
+def test_train_pursuit_seeds_put_the_named_seed_first(default_yaml):
+    from stages.params import TrainPursuitParams
+
+    params = build(TrainPursuitParams, default_yaml["train"]["pursuit"], prefix="train.pursuit")
+    assert params.seeds[0] == params.seed and len(set(params.seeds)) == len(params.seeds) == 5
+
+
+@pytest.mark.parametrize("pair", ["full_vs_no_covariance", "full_minus_fancy", "no_uncertainty_minus_full"])
+def test_record_pursuit_seed_differences_are_checked(tmp_path, default_yaml, pair):
+    msg = _error(tmp_path, _edit(default_yaml, "record.pursuit.seed_differences", [pair]), RecordPursuitParams,
+                 "record.pursuit")
+    assert "seed_differences" in msg and pair in msg
