@@ -190,7 +190,10 @@ class GuidedDDPG(TD3):
                 group["lr"] = 0.0
 
     def _excluded_save_params(self) -> list[str]:
-        return [*super()._excluded_save_params(), "warmup_policy", "residual_law"]
+        # Also the wall clock (start_time, and the episode times in the info buffers, which only
+        # feed SB3's training logger): a zip's bytes then change only when the model does.
+        return [*super()._excluded_save_params(), "warmup_policy", "residual_law",
+                "start_time", "ep_info_buffer", "ep_success_buffer"]
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
         if self.warmup_policy is None or self.num_timesteps >= learning_starts:
@@ -438,7 +441,9 @@ def load_policy(path: Path, name: str, variant: str, game: GameParams | None = N
     if not zipfile.is_zipfile(path):
         raise ModelFileError(f"{path}: not an SB3 model zip (corrupt or wrong file)")
     try:
-        model = GuidedDDPG.load(path, device="cpu", custom_objects={"policy_class": PursuitPolicy})
+        # n_steps=1: the saved replay_buffer_kwargs already carry the n-step return, so SB3's warning
+        # that n_steps is "ignored" beside the saved NStepReplayBuffer would be noise to the user.
+        model = GuidedDDPG.load(path, device="cpu", custom_objects={"policy_class": PursuitPolicy, "n_steps": 1})
     except Exception as exc:  # SB3 raises many kinds on a damaged zip
         raise ModelFileError(f"{path}: cannot load the SB3 model ({type(exc).__name__}: {exc})") from None
     got, want = model.observation_space.shape[0], model_obs_dim(variant)
@@ -485,4 +490,16 @@ def train_job(job: TrainJob, params: TrainPursuitParams, game: GameParams,
     history.best_state = None                  # already loaded into the model; not worth shipping twice
     buf = io.BytesIO()
     model.save(buf)
-    return JobResult(job, buf.getvalue(), history)
+    return JobResult(job, stable_zip(buf.getvalue()), history)
+
+
+def stable_zip(blob: bytes) -> bytes:
+    """The same zip with every member stamped 1980-01-01: SB3 stamps them with the save time, so two
+    trainings of the same model would differ in bytes (and in dvc.lock's hash) by the clock alone."""
+    out = io.BytesIO()
+    with zipfile.ZipFile(io.BytesIO(blob)) as src, zipfile.ZipFile(out, "w") as dst:
+        for info in src.infolist():
+            stamped = zipfile.ZipInfo(info.filename, date_time=(1980, 1, 1, 0, 0, 0))
+            stamped.compress_type, stamped.external_attr = info.compress_type, info.external_attr
+            dst.writestr(stamped, src.read(info.filename))
+    return out.getvalue()

@@ -12,9 +12,9 @@ depend on the one train.pursuit section anyway.
 Reads data/simulate/pursuit_train.parquet and params.yaml (simulate.pursuit.game, train.pursuit);
 writes, per variant, data/train/pursuit_<variant>.zip (SB3 format, written atomically),
 metrics/train_pursuit_<variant>.json, the dvclive curves under plots/train_pursuit/<variant>/, its
-validation log (captures against steps and wall time) as validation.csv there and every seed's as
-seeds.csv; the extra seeds' models as data/train/pursuit_seeds/<variant>_seed<seed>.zip; the wall
-times in data/train/pursuit_timings.json. The files are the same whichever executor ran the jobs.
+validation log (captures against steps) as validation.csv there and every seed's as seeds.csv; the
+extra seeds' models as data/train/pursuit_seeds/<variant>_seed<seed>.zip; the wall times (per job,
+and at each validation) in data/train/pursuit_timings.json, never in a committed file. The files are the same whichever executor ran the jobs.
 """
 from __future__ import annotations
 
@@ -51,6 +51,12 @@ def write_model(model_zip: bytes, path: Path) -> None:
         tmp.write_bytes(model_zip)
 
 
+def results_only(rows: list[dict]) -> pd.DataFrame:
+    """A validation log without its wall-clock column: committed files change only when results do
+    (the wall times go to data/train/pursuit_timings.json)."""
+    return pd.DataFrame(rows).drop(columns="wall_min")
+
+
 def write_named(result: JobResult, seeds: list[JobResult], params: TrainPursuitParams) -> None:
     """The named agent's model, curves, validation log and metrics (with every seed's selection rate)."""
     variant, rows = result.job.variant, result.log.rows
@@ -58,11 +64,11 @@ def write_named(result: JobResult, seeds: list[JobResult], params: TrainPursuitP
     with Live(dir=str(live_dir), save_dvc_exp=False, dvcyaml=None, report=None) as live:
         for row in rows:
             live.step = row["step"]
-            for key in ("val_capture_rate", "wall_min", "train_return"):
+            for key in ("val_capture_rate", "train_return"):
                 live.log_metric(key, row[key], plot=True)
     write_model(result.model_zip, TRAIN / f"pursuit_{variant}.zip")
-    artifacts.write_csv(pd.DataFrame(rows), live_dir / "validation.csv")
-    artifacts.write_csv(pd.concat([pd.DataFrame(r.log.rows).assign(seed=r.job.seed) for r in seeds],
+    artifacts.write_csv(results_only(rows), live_dir / "validation.csv")
+    artifacts.write_csv(pd.concat([results_only(r.log.rows).assign(seed=r.job.seed) for r in seeds],
                                   ignore_index=True), live_dir / "seeds.csv")
     last = rows[-1]
     select = {str(r.job.seed): r.log.select_capture_rate for r in seeds}
@@ -112,8 +118,11 @@ def main() -> None:
         if r.job.named:
             write_named(r, [s for s in results if s.job.variant == r.job.variant], params)
     minutes = {f"{r.job.variant}_seed{r.job.seed}": r.log.rows[-1]["wall_min"] for r in results}
+    curves = {f"{r.job.variant}_seed{r.job.seed}": [[row["step"], row["wall_min"]] for row in r.log.rows]
+              for r in results}
     artifacts.write_json({"executor": args.executor, "jobs": len(jobs), "stage_minutes": wall,
-                          "job_minutes_sum": float(sum(minutes.values())), "job_minutes": minutes},
+                          "job_minutes_sum": float(sum(minutes.values())), "job_minutes": minutes,
+                          "validation_wall_min": curves},
                          TRAIN / "pursuit_timings.json")                  # wall clock: not a metric
     log.info("%d trainings in %.1f min (%.1f job-minutes, %s)", len(jobs), wall, sum(minutes.values()),
              args.executor)

@@ -2,10 +2,9 @@
 
 A temp copy of the repo with the tiny params and two seeds of one variant: the stage runs once with
 ``--executor serial`` and once with ``--executor ray`` (a local Ray instance on 2 CPUs, both jobs at
-once). Every output must match: the metrics, the validation logs (less their wall-clock column), the
-dvclive series (less their timestamps) and each SB3 zip member by member — the networks, optimisers
-and BN statistics bit for bit; of the zip's ``data`` only SB3's own wall-clock fields (``start_time``,
-each episode's ``t``) may differ, as they do between any two serial runs.
+once). Every output must match: the metrics, the validation logs, the dvclive series (none of them
+holds a wall clock: those go to the uncommitted timings file) and each SB3 zip byte for byte (the
+networks, optimisers and BN statistics; the zips hold no clock, so two runs write the same bytes).
 """
 from __future__ import annotations
 
@@ -16,9 +15,7 @@ from pathlib import Path
 
 import pandas as pd
 import pytest
-import torch as th
 import yaml
-from stable_baselines3.common.save_util import json_to_data
 
 from tests.integration.test_pipeline import copy_repo, run, write_tiny_params
 
@@ -36,24 +33,15 @@ def _outputs(root: Path) -> dict[str, Path]:
 
 
 def _same_zip(a: Path, b: Path) -> None:
+    """Byte for byte (the zips carry no clock: stable_zip and the excluded wall-clock fields); on a
+    difference, name the member."""
+    if a.read_bytes() == b.read_bytes():
+        return
     za, zb = zipfile.ZipFile(a), zipfile.ZipFile(b)
-    assert za.namelist() == zb.namelist()
+    assert za.namelist() == zb.namelist(), f"{a.name}: different members"
     for name in za.namelist():
-        if name != "data":
-            assert za.read(name) == zb.read(name), f"{a.name}: member {name} differs"
-            continue
-        da, db = json_to_data(za.read(name).decode()), json_to_data(zb.read(name).decode())
-        assert da.keys() == db.keys()
-        for key in da:
-            if key == "start_time":
-                continue
-            x, y = da[key], db[key]
-            if key == "ep_info_buffer":
-                x, y = ([{k: v for k, v in e.items() if k != "t"} for e in run_] for run_ in (x, y))
-            if isinstance(x, list) and x and isinstance(x[0], th.Tensor):
-                assert all(th.equal(u, v) for u, v in zip(x, y)), f"{a.name}: data[{key}] differs"
-            elif not callable(x) and not hasattr(x, "shape"):
-                assert x == y, f"{a.name}: data[{key}] differs"
+        assert za.read(name) == zb.read(name), f"{a.name}: member {name} differs"
+    raise AssertionError(f"{a.name}: same members, different zip metadata")
 
 
 def test_two_seeds_on_ray_write_what_two_seeds_in_series_write(tmp_path):
@@ -82,16 +70,14 @@ def test_two_seeds_on_ray_write_what_two_seeds_in_series_write(tmp_path):
         if rel.endswith(".zip"):
             _same_zip(serial[rel], path)
         elif rel.endswith("validation.csv") or rel.endswith("seeds.csv"):
-            pd.testing.assert_frame_equal(pd.read_csv(serial[rel]).drop(columns="wall_min"),
-                                          pd.read_csv(path).drop(columns="wall_min"))
-        elif rel.endswith(".tsv"):      # dvclive's series: all but the wall clock's
-            if not rel.endswith("wall_min.tsv"):
-                a, b = pd.read_csv(serial[rel], sep="\t"), pd.read_csv(path, sep="\t")
-                pd.testing.assert_frame_equal(a.drop(columns="timestamp", errors="ignore"),
-                                              b.drop(columns="timestamp", errors="ignore"))
-        elif rel.endswith(".json"):     # the stage's metrics; dvclive's summary less its wall clock
+            assert "wall_min" not in pd.read_csv(path).columns, f"{rel}: a wall clock in a committed file"
+            pd.testing.assert_frame_equal(pd.read_csv(serial[rel]), pd.read_csv(path))
+        elif rel.endswith(".tsv"):      # dvclive's series, with no wall clock among them
+            assert not rel.endswith("wall_min.tsv"), f"{rel}: a wall clock in a committed file"
+            pd.testing.assert_frame_equal(pd.read_csv(serial[rel], sep="\t"), pd.read_csv(path, sep="\t"))
+        elif rel.endswith(".json"):     # the stage's metrics and dvclive's summary: the same, no wall clock
             a, b = json.loads(serial[rel].read_text()), json.loads(path.read_text())
-            a.pop("wall_min", None), b.pop("wall_min", None)
+            assert "wall_min" not in a, rel
             assert a == b, rel
         else:
             raise AssertionError(f"unexpected output {rel}")
