@@ -8,7 +8,7 @@ export PATH := $(abspath $(VENV))/bin:$(PATH)
 export MUJOCO_GL ?= egl
 export PYOPENGL_PLATFORM ?= egl
 
-.PHONY: setup repro test test-fast bench clean-venv
+.PHONY: setup repro test test-fast bench report clean-venv
 
 setup: $(VENV)/.installed
 
@@ -35,6 +35,10 @@ test-fast: setup
 
 bench: setup
 	$(PY) -m benchmarks.pursuit_sim
+
+# docs/results/*.md and the README's headline table, from the committed metrics/ and plots/ files.
+report: setup
+	$(PY) -m scripts.report
 
 clean-venv:
 	rm -rf $(VENV)

@@ -245,10 +245,11 @@ stages:
   cluster_obstacles:
     cmd: python -m stages.cluster.obstacles
     deps:
+      - stages/cluster/obstacles/frames.py
       - data/record/obstacle_activations.parquet
       - data/simulate/obstacle_frames.parquet
       - data/encode/obstacle_memory_bank.parquet
-      - stages/cluster/obstacles.py
+      - stages/cluster/obstacles/__main__.py
       - stages/cluster/core.py
       - stages/cluster/strategies.py
       - stages/cluster/embedding.py
@@ -302,6 +303,14 @@ stages:
   predict_obstacles:
     cmd: python -m stages.predict.obstacles
     deps:
+      - stages/cluster/obstacles/frames.py
+      - stages/predict/obstacles/analyzer.py
+      - stages/predict/obstacles/failure.py
+      - stages/predict/obstacles/inputs.py
+      - stages/predict/obstacles/performance_predictor.py
+      - stages/predict/obstacles/plots.py
+      - stages/predict/obstacles/strategy.py
+      - stages/timing.py
       - data/record/obstacle_activations.parquet
       - data/encode/obstacle_topics.parquet
       - data/encode/obstacle_familiarity.parquet
@@ -309,10 +318,10 @@ stages:
       - data/cluster/obstacle_strategies.parquet
       - data/cluster/obstacle_clusterer.joblib
       - data/cluster/obstacle_memory_bank.parquet
-      - stages/predict/obstacles.py
-      - stages/predict/assess.py
+      - stages/predict/obstacles/__main__.py
+      - stages/predict/obstacles/assess.py
       - stages/predict/models.py
-      - stages/predict/features.py
+      - stages/predict/obstacles/features.py
       - stages/predict/explain.py
       - stages/predict/evaluation.py
       - stages/predict/performance.py
@@ -320,7 +329,7 @@ stages:
       - stages/predict/trust.py
       - stages/predict/confidnet.py
       - stages/predict/figures.py
-      - stages/cluster/obstacles.py
+      - stages/cluster/obstacles/__main__.py
       - stages/cluster/core.py
       - stages/cluster/strategies.py
       - stages/cluster/embedding.py
@@ -357,11 +366,11 @@ stages:
       - data/record/pursuit_activations.parquet
       - data/record/pursuit_games.parquet
       - data/record/pursuit_steps.parquet
-      - stages/cluster/pursuit.py
-      - stages/cluster/pursuit_io.py
-      - stages/cluster/pursuit_analysis.py
-      - stages/cluster/pursuit_descriptors.py
-      - stages/cluster/pursuit_figures.py
+      - stages/cluster/pursuit/__main__.py
+      - stages/cluster/pursuit/io.py
+      - stages/cluster/pursuit/analysis.py
+      - stages/cluster/pursuit/descriptors.py
+      - stages/cluster/pursuit/figures.py
       - stages/cluster/core.py
       - stages/cluster/behaviours.py
       - stages/cluster/embedding.py
@@ -395,20 +404,24 @@ stages:
   predict_pursuit:
     cmd: python -m stages.predict.pursuit
     deps:
+      - stages/predict/pursuit/outputs.py
+      - stages/predict/pursuit/plays.py
+      - stages/predict/pursuit/predictors.py
+      - stages/timing.py
       - data/simulate/pursuit_train.parquet
       - data/simulate/pursuit_test.parquet
       - data/train/pursuit_full.zip
       - data/record/pursuit_games.parquet
       - data/cluster/pursuit_clusterer.joblib
       - data/cluster/pursuit_strategies.parquet
-      - stages/predict/pursuit.py
+      - stages/predict/pursuit/__main__.py
       - stages/predict/models.py
-      - stages/predict/pursuit_competency.py
-      - stages/predict/pursuit_figures.py
-      - stages/predict/pursuit_history.py
-      - stages/predict/pursuit_tokens.py
+      - stages/predict/pursuit/competency.py
+      - stages/predict/pursuit/figures.py
+      - stages/predict/pursuit/history.py
+      - stages/encode/pursuit/tokens.py
       - stages/predict/risk.py
-      - stages/predict/supervisor.py
+      - stages/predict/pursuit/supervisor.py
       - stages/cluster/behaviours.py
       - stages/cluster/commitment.py
       - stages/encode/npz.py

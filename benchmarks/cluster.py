@@ -78,7 +78,7 @@ def main() -> None:
     times = {}
     with tempfile.TemporaryDirectory() as tmp:
         if args.parquet:
-            from stages.cluster.pursuit_io import iter_activations
+            from stages.cluster.pursuit.io import iter_activations
 
             path = Path(tmp) / "acts.parquet"
             t = time.perf_counter()

@@ -12,7 +12,7 @@
 * ``--parity``: the online assessment of every recorded frame against the offline stages' outputs.
 
 The components are the very functions :class:`stages.online.assessor.OnlineAssessor` and
-:func:`stages.predict.assess.assess_batch` call, in their order. Uses the pipeline's artifacts under
+:func:`stages.predict.obstacles.assess.assess_batch` call, in their order. Uses the pipeline's artifacts under
 ``--root`` (``dvc repro predict_obstacles`` first); waits for them while they are being regenerated.
 
     python -m benchmarks.online [--frames 300] [--service-seconds 20] [--parity] [--write]
@@ -40,7 +40,7 @@ from stages.encode import similarity  # noqa: E402
 from stages.encode.bank import synthetic_layouts  # noqa: E402
 from stages.encode.bank import topic_matrix  # noqa: E402
 from stages.online.assessor import OnlineAssessor, decode_image  # noqa: E402
-from stages.predict import assess, features  # noqa: E402
+from stages.predict.obstacles import assess, features  # noqa: E402
 from stages.predict.explain import conditions  # noqa: E402
 
 FRAMES = Path("data/simulate/obstacle_frames.parquet")
@@ -88,7 +88,7 @@ def bank_of_size(base: np.ndarray, correct: np.ndarray, strategy: np.ndarray, si
 def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: np.ndarray,
                strat: np.ndarray) -> tuple[dict, str]:
     """One frame through the assessor's steps (those of :meth:`OnlineAssessor._assess` and
-    :func:`stages.predict.assess.assess_batch`), each timed (seconds); returns the times and the decision."""
+    :func:`stages.predict.obstacles.assess.assess_batch`), each timed (seconds); returns the times and the decision."""
     model = a.model
     t = {}
     t0 = time.perf_counter()

@@ -21,9 +21,9 @@ from threadpoolctl import threadpool_limits
 
 from stages import artifacts
 from stages.encode.bank import topic_matrix
-from stages.predict import features as feat
-from stages.predict.assess import CompetencyModel, FrameEvidence, assess, assess_batch
-from stages.predict.obstacles import FAMILIARITY, MODELS, TOPICS
+from stages.predict.obstacles import features as feat
+from stages.predict.obstacles.assess import CompetencyModel, FrameEvidence, assess, assess_batch
+from stages.predict.obstacles.inputs import FAMILIARITY, MODELS, TOPICS
 
 
 def per_frame_ms(fn, rows: int) -> float:

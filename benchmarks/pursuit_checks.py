@@ -53,7 +53,7 @@ def nees(_: argparse.Namespace) -> None:
 
 
 def hold(args: argparse.Namespace) -> None:
-    from stages.predict.pursuit_history import Held
+    from stages.predict.pursuit.history import Held
     from stages.simulate.play import play_games
     from stages.train.ddpg import load_policy
 

@@ -1048,7 +1048,7 @@ class TriageParams:
 
 @dataclasses.dataclass(frozen=True)
 class PursuitTokenParams:
-    """predict.pursuit.tokens: the pursuit front end of the encoder (stages.predict.pursuit_tokens)."""
+    """predict.pursuit.tokens: the pursuit front end of the encoder (stages.encode.pursuit.tokens)."""
 
     n_bins: int = spec(8, ge=2, doc="quantile bins per actor input feature")
     top_units: int = spec(3, ge=0, doc="most active hidden units named per decision")

@@ -4,7 +4,7 @@ each strategy's outcome mix, and strategy × category heatmaps (lift of a proper
 Each function takes in-memory arrays or tables (those of :mod:`stages.cluster.core` and the
 clusterer's) and returns a matplotlib figure; the stage saves them. Outcome colours are the caller's
 (``colours``: outcome → colour, in legend order); without them each outcome gets a colour of the cycle.
-The pursuit figures are :mod:`stages.cluster.pursuit_figures`.
+The pursuit figures are :mod:`stages.cluster.pursuit.figures`.
 """
 from __future__ import annotations
 

@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import time
+import warnings
 
 import numpy as np
 from scipy.stats import entropy
@@ -135,7 +136,9 @@ class StrategyClusterer(ClusterMixin, BaseEstimator):
         self.random_state = random_state
 
     def _kmeans(self, k: int):
-        from tslearn.clustering import TimeSeriesKMeans
+        with warnings.catch_warnings():      # tslearn warns that h5py is absent: only its model files need it
+            warnings.filterwarnings("ignore", message="h5py not installed", category=UserWarning)
+            from tslearn.clustering import TimeSeriesKMeans
 
         return TimeSeriesKMeans(n_clusters=k, metric="euclidean", n_init=self.n_init, max_iter=self.max_iter,
                                 random_state=self.random_state)

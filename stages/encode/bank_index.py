@@ -272,6 +272,36 @@ def _heap_push(heap, size, k, value):
     return size
 
 
+@numba.njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _query_table(p, level_values, section_zmax, section_bound, table):
+    """Fill the query's lookup table T[code] = P_topic · S_level (the padding code reads 0) and return
+    each section's score bound."""
+    n_topics, levels = len(p), len(level_values)
+    for c in range(n_topics):
+        pc = np.float32(p[c])
+        for v in range(levels):
+            table[c * levels + v] = pc * level_values[v]
+    table[n_topics * levels] = 0.0
+    ub = np.empty(len(section_zmax))
+    for g in range(len(section_zmax)):
+        acc = section_zmax[g]
+        for c in range(n_topics):
+            acc += p[c] * section_bound[g, c]
+        ub[g] = acc
+    return ub
+
+
+@numba.njit(cache=True, nogil=True, fastmath=_FAST, inline="always")
+def _refined(codes, resid, resid_scale, level_values, log_z, p, base, m, j, width, pad, levels):
+    """Row j's score of a tile at ``base`` (m rows, ``width`` slots) from its int8 remainders and exact log Z."""
+    fine = -log_z
+    for s in range(width):
+        code = codes[base + s * m + j]
+        if code != pad:
+            fine += p[code // levels] * (np.float64(level_values[code % levels]) + resid[base + s * m + j] * resid_scale)
+    return fine
+
+
 @numba.njit(cache=True, nogil=True, fastmath=_FAST)
 def _scan(tiles, tile, tiles_per_group, tile_csum, tile_strat, p, qgroup,
           sigma, delta, k, table, buf_pos, buf_score, buf_err, heap, whole, whole_strat):
@@ -291,33 +321,16 @@ def _scan(tiles, tile, tiles_per_group, tile_csum, tile_strat, p, qgroup,
     (codes, tile_ptr, tile_w, neg_log_z, groups, level_values, section_bound, section_zmax, groups_per_section,
      gb_ptr, gb_topic, gb_value, group_zmax, tb_ptr, tb_topic, tb_value, tile_zmax,
      tl_ptr, tl_topic, tl_value, tile_zmin, tile_gmin, tile_gmax, resid, resid_scale, fine_delta, log_z) = tiles
-    n = len(neg_log_z)
-    n_tiles = len(tile_w)
-    n_groups = len(group_zmax)
-    n_sections = len(section_zmax)
-    n_topics = len(p)
-    levels = len(level_values)
+    n, n_tiles, n_groups, n_sections = len(neg_log_z), len(tile_w), len(group_zmax), len(section_zmax)
+    n_topics, levels = len(p), len(level_values)
     totals = len(tile_csum) > 0
     n_strategies = tile_strat.shape[1]
     sure = sigma + 1e-9 * (1.0 + abs(sigma))
     pad = n_topics * levels
-    # T[code] = P_topic · S_level; the padding code reads 0
-    for c in range(n_topics):
-        pc = np.float32(p[c])
-        for v in range(levels):
-            table[c * levels + v] = pc * level_values[v]
-    table[n_topics * levels] = 0.0
-    ub = np.empty(n_sections)
-    for g in range(n_sections):
-        acc = section_zmax[g]
-        for c in range(n_topics):
-            acc += p[c] * section_bound[g, c]
-        ub[g] = acc
+    ub = _query_table(p, level_values, section_zmax, section_bound, table)
     visit = np.argsort(-ub)
     acc_rows = np.empty(tile, np.float32)
-    n_buf = 0
-    n_heap = 0
-    scanned = 0
+    n_buf = n_heap = scanned = 0
     cut = -np.inf
     for si in range(n_sections):
         sec = visit[si]
@@ -358,13 +371,8 @@ def _scan(tiles, tile, tiles_per_group, tile_csum, tile_strat, p, qgroup,
                         buf_score[n_buf] = score
                         buf_err[n_buf] = delta
                         if abs(score - sigma) <= delta:
-                            fine = -log_z[r0 + j]
-                            for s in range(tile_w[ti]):
-                                code = codes[base + s * m + j]
-                                if code != pad:
-                                    fine += p[code // levels] * (np.float64(level_values[code % levels])
-                                                                 + resid[base + s * m + j] * resid_scale)
-                            buf_score[n_buf] = fine
+                            buf_score[n_buf] = _refined(codes, resid, resid_scale, level_values, log_z[r0 + j],
+                                                        p, base, m, j, tile_w[ti], pad, levels)
                             buf_err[n_buf] = fine_delta
                         n_buf += 1
                         n_heap = _heap_push(heap, n_heap, k, score)
@@ -385,6 +393,15 @@ def _exact_dots(rows, indptr, indices, data, ps):
         out[i] = acc
     return out
 
+
+
+@numba.njit(cache=True, nogil=True, inline="always")
+def _exact_kl(indptr, indices, data, ps, pos, neg_entropy, log_b_eps, log_z):
+    """Row ``pos``'s exact KL, with :func:`similarity.kl_to_bank`'s operations in its order."""
+    dot = 0.0
+    for t in range(indptr[pos], indptr[pos + 1]):
+        dot += data[t] * ps[indices[t]]
+    return max(neg_entropy - ((log_b_eps + dot) - log_z), 0.0)
 
 
 @numba.njit(cache=True, nogil=True)
@@ -429,10 +446,7 @@ def _familiarity_batch(tiles, tile, tiles_per_group, tile_csum, tile_strat, delt
             e = buf_err[b]
             pos = buf_pos[b]
             if abs(a - sigma) <= e:
-                dot = 0.0
-                for t in range(indptr[pos], indptr[pos + 1]):
-                    dot += data[t] * ps[indices[t]]
-                kl = max(neg_entropies[i] - ((log_b_eps + dot) - log_z[pos]), 0.0)
+                kl = _exact_kl(indptr, indices, data, ps, pos, neg_entropies[i], log_b_eps, log_z[pos])
                 n_best = _heap_push(best, n_best, k, -kl)
                 lowest = min(lowest, kl)
                 similar = kl < threshold
@@ -456,10 +470,7 @@ def _familiarity_batch(tiles, tile, tiles_per_group, tile_csum, tile_strat, delt
             if n_best == k and neg_entropies[i] - log_b_eps - (buf_score[b] + buf_err[b]) > -best[0]:
                 continue                                # cannot beat the k-th found so far
             pos = buf_pos[b]
-            dot = 0.0
-            for t in range(indptr[pos], indptr[pos + 1]):
-                dot += data[t] * ps[indices[t]]
-            kl = max(neg_entropies[i] - ((log_b_eps + dot) - log_z[pos]), 0.0)
+            kl = _exact_kl(indptr, indices, data, ps, pos, neg_entropies[i], log_b_eps, log_z[pos])
             n_best = _heap_push(best, n_best, k, -kl)
             lowest = min(lowest, kl)
         count[i] = c
@@ -471,6 +482,21 @@ def _familiarity_batch(tiles, tile, tiles_per_group, tile_csum, tile_strat, delt
             sel = np.sort(-best[:n_best])
             nearest[i, :] = np.inf
             nearest[i, :n_best] = sel
+
+
+def _stored_totals(correct, strategies, n_strategies: int, order: np.ndarray, tile: int, n_tiles: int) -> dict:
+    """The rows' stored performance (and strategies) in tile order, with each tile's totals."""
+    n = len(order)
+    correct = np.asarray(correct, np.float64)
+    if len(correct) != n:
+        raise ValueError(f"compact bank: {len(correct)} performance values for {n} experiences")
+    st = np.zeros(0, np.int64) if strategies is None else np.asarray(strategies, np.int64)
+    if strategies is not None and len(st) != n:
+        raise ValueError(f"compact bank: {len(st)} strategies for {n} experiences")
+    n_st = n_strategies if strategies is not None else 0
+    csum, strat = _tile_totals(order, correct, st, n_st, tile, n_tiles)
+    return dict(correct=correct[order], strategies=None if strategies is None else st[order],
+                n_strategies=n_st, tile_csum=csum, tile_strat=strat)
 
 
 @dataclass(frozen=True)
@@ -585,18 +611,7 @@ class CompactBank:
         delta = bank.blocks * level_error + _FLOAT32_REL * (width + 4) * top + 1e-9
         # the refined score is summed in float64 from the exact log Z: its remainder error only
         fine_delta = bank.blocks * resid_error + 1e-9 * (1.0 + top)
-        totals = {}
-        if correct is not None:
-            correct = np.asarray(correct, np.float64)
-            if len(correct) != n:
-                raise ValueError(f"compact bank: {len(correct)} performance values for {n} experiences")
-            st = np.zeros(0, np.int64) if strategies is None else np.asarray(strategies, np.int64)
-            if strategies is not None and len(st) != n:
-                raise ValueError(f"compact bank: {len(st)} strategies for {n} experiences")
-            n_st = n_strategies if strategies is not None else 0
-            csum, strat = _tile_totals(order, correct, st, n_st, tile, n_tiles)
-            totals = dict(correct=correct[order], strategies=None if strategies is None else st[order],
-                          n_strategies=n_st, tile_csum=csum, tile_strat=strat)
+        totals = {} if correct is None else _stored_totals(correct, strategies, n_strategies, order, tile, n_tiles)
         exact = similarity.Bank(s[order], bank.log_z[order], groups[order], bank.eps, bank.blocks)
         return cls(exact=exact, order=order,
                    codes=codes, resid=resid, tile_ptr=tile_ptr, tile_w=tile_w,

@@ -130,6 +130,27 @@ class FamiliarityResult:
     paired: dict = field(default_factory=dict)        # report.paired_against_baselines
 
 
+def bank_similarity(layout: np.ndarray, groups: np.ndarray, correct: np.ndarray, fit: np.ndarray, cal: np.ndarray,
+                    sp, blocks: int, seconds: dict[str, float]):
+    """Eq. 21 against the bank of the ``fit`` frames, for every frame; the KL threshold from params, or
+    chosen on the ``cal`` frames (with the table of the candidates). Returns (familiarity, threshold, table)."""
+    bank = similarity.Bank.from_topics(layout[fit], sp.eps, groups[fit], blocks, sp.sparse_floor)
+    t0 = time.perf_counter()
+    table: list[dict] = []
+    if sp.kl_threshold > 0:
+        threshold = sp.kl_threshold
+    else:
+        if not cal.any():
+            raise ValueError("encode: kl_threshold = 0 asks to choose it on calibrate frames, but there are none")
+        threshold, table = similarity.choose_threshold(layout[cal], bank, correct[fit], correct[cal], groups[cal],
+                                                      sp.threshold_quantiles, sp.min_coverage)
+    seconds["threshold"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    fam = similarity.familiarity(layout, bank, correct[fit], threshold, groups, kth=sp.kth)
+    seconds["similarity"] = time.perf_counter() - t0
+    return fam, threshold, table
+
+
 def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndarray,
                        params: EncodeObstacleParams, blocks: int = 1, encoded: Encoded | None = None,
                        images: np.ndarray | None = None, head: tuple[np.ndarray, np.ndarray] | None = None
@@ -144,27 +165,12 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
     ``images``: the encoder's pass and the frames, for the novelty channels (without them only the
     layout KL and the baselines are scored).
     """
-    sp = params.similarity
     role = meta["role"].to_numpy()
-    fit = role == "fit"
+    fit, cal = role == "fit", role == "calibrate"
     groups = _path_groups(meta)
-    bank = similarity.Bank.from_topics(layout[fit], sp.eps, groups[fit], blocks, sp.sparse_floor)
     correct = meta["correct"].to_numpy().astype(float)
-    seconds = {}
-    cal = role == "calibrate"
-    t0 = time.perf_counter()
-    table: list[dict] = []
-    if sp.kl_threshold > 0:
-        threshold = sp.kl_threshold
-    else:
-        if not cal.any():
-            raise ValueError("encode: kl_threshold = 0 asks to choose it on calibrate frames, but there are none")
-        threshold, table = similarity.choose_threshold(layout[cal], bank, correct[fit], correct[cal], groups[cal],
-                                                      sp.threshold_quantiles, sp.min_coverage)
-    seconds["threshold"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    fam = similarity.familiarity(layout, bank, correct[fit], threshold, groups, kth=sp.kth)
-    seconds["similarity"] = time.perf_counter() - t0
+    seconds: dict[str, float] = {}
+    fam, threshold, table = bank_similarity(layout, groups, correct, fit, cal, params.similarity, blocks, seconds)
 
     base, maha = baselines.score_baselines(features, meta["p_blocked"].to_numpy(), meta["blocked"].to_numpy(), fit,
                                      groups, head, params, seconds)

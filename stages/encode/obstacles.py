@@ -52,26 +52,60 @@ def r4(x: float) -> float:
     return round(float(x), 4)
 
 
-def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    params = load_params(EncodeObstacleParams, "encode.obstacles")
-    torch.set_num_threads(params.threads)
-    start = time.perf_counter()
+def read_inputs() -> tuple[pd.DataFrame, np.ndarray, list[np.ndarray], list, float]:
+    """The recording (metadata, activations), the decoded frames, their expert labels and the mean PNG
+    size, checked by frame id."""
     frames = artifacts.read(FRAMES, FRAMES_SCHEMA, columns=FRAME_COLUMNS)
     rec, acts = read_obstacle_recording(ACTIVATIONS)
     if not np.array_equal(rec["frame_id"].to_numpy(), frames.column("frame_id").to_numpy()):
         raise artifacts.ArtifactError(f"{artifacts.artifact_path(ACTIVATIONS)}: frame ids do not match "
                                       f"{artifacts.artifact_path(FRAMES)} (rerun record_obstacles)")
     pngs = frames.column("png").to_pylist()
-    png_bytes = float(np.mean([len(b) for b in pngs]))
     images = experience.decode_frames(pngs, frames.column("frame_id").to_pylist())
-    labels = frames.column("labels").to_pylist()
     meta = rec[["frame_id", "world", "path", "step", "property", "condition", "fault", "fault_mode", "blocked",
-                "split", "role",
-                "p_blocked", "predicted_blocked", "correct"]].copy()
-    split = meta["split"].to_numpy()
-    role = meta["role"].to_numpy()
+                "split", "role", "p_blocked", "predicted_blocked", "correct"]].copy()
+    return meta, acts, images, frames.column("labels").to_pylist(), float(np.mean([len(b) for b in pngs]))
 
+
+def write_topics(meta: pd.DataFrame, enc, topics: np.ndarray, layout: np.ndarray, params: EncodeObstacleParams) -> None:
+    """data/encode/obstacle_topics.parquet: every frame's topic mix and block layout."""
+    cols = {c: meta[c].to_numpy() for c in ("frame_id", "world", "path", "step", "property", "split", "fault",
+                                             "fault_mode")}
+    artifacts.write({**cols, "topics": _fixed(topics), "layout": _fixed(layout), "token_count": enc.token_count,
+                     "orb_tokens": enc.orb_tokens}, TOPICS, bank_mod.topics_schema(enc.encoder.n_topics, layout.shape[1]),
+                    to_dict(params))
+
+
+def write_bank(meta: pd.DataFrame, fit: np.ndarray, topics: np.ndarray, layout: np.ndarray, labels: list,
+               encoder, fam, params: EncodeObstacleParams):
+    """data/encode/obstacle_memory_bank.parquet: the ``fit`` frames as experiences (strategy filled by
+    cluster_obstacles), with the similarity settings they were stored under. Returns its path."""
+    bank_cols = {c: meta[c].to_numpy()[fit] for c in ("frame_id", "world", "path", "step", "property", "split",
+                                                       "blocked", "p_blocked", "correct")}
+    bank_cols.update(topics=_fixed(topics[fit]), layout=_fixed(layout[fit]), strategy=pa.nulls(int(fit.sum()), pa.int32()),
+                     labels=[labels[i] for i in np.flatnonzero(fit)])
+    sim = {"kl_threshold": fam.threshold, "eps": params.similarity.eps, "sparse_floor": params.similarity.sparse_floor,
+           "kth": params.similarity.kth, "blocks": encoder.blocks}
+    return artifacts.write(bank_cols, BANK, bank_mod.bank_schema(encoder.n_topics, layout.shape[1]),
+                           bank_mod.bank_metadata(encoder.version_, to_dict(params), sim))
+
+
+def write_familiarity(f: pd.DataFrame, params: EncodeObstacleParams) -> None:
+    """data/encode/obstacle_familiarity.parquet: every frame's familiarity, similar count and scores."""
+    artifacts.write({**{c: f[c].to_numpy() for c in f.columns if c != "historical_accuracy"},
+                     "historical_accuracy": pa.array(f["historical_accuracy"].to_numpy(), pa.float32(),
+                                                     from_pandas=True)},
+                    FAMILIARITY, bank_mod.FAMILIARITY_SCHEMA, to_dict(params))
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    params = load_params(EncodeObstacleParams, "encode.obstacles")
+    torch.set_num_threads(params.threads)
+    start = time.perf_counter()
+    meta, acts, images, labels, png_bytes = read_inputs()
+    role = meta["role"].to_numpy()
+    fit = role == "fit"
     enc = experience.encode_frames(images, role, params)
     # Everything downstream (and the online service) sees the stored float32 values, so offline and
     # online similarity agree to the bit.
@@ -79,47 +113,45 @@ def main() -> None:
     layout = enc.layout.astype(np.float32).astype(np.float64)
     topics = encoder.frame_topics(layout)
     encoder.save(ENCODER)
-    k, width, blocks = encoder.n_topics, layout.shape[1], encoder.blocks
-    cols = {c: meta[c].to_numpy() for c in ("frame_id", "world", "path", "step", "property", "split", "fault",
-                                             "fault_mode")}
-    artifacts.write({**cols, "topics": _fixed(topics), "layout": _fixed(layout), "token_count": enc.token_count,
-                     "orb_tokens": enc.orb_tokens}, TOPICS, bank_mod.topics_schema(k, width), to_dict(params))
-
-    fit = role == "fit"
-    bank_cols = {c: meta[c].to_numpy()[fit] for c in ("frame_id", "world", "path", "step", "property", "split",
-                                                       "blocked", "p_blocked", "correct")}
-    bank_cols.update(topics=_fixed(topics[fit]), layout=_fixed(layout[fit]), strategy=pa.nulls(int(fit.sum()), pa.int32()),
-                     labels=[labels[i] for i in np.flatnonzero(fit)])
-    fam = experience.assess_familiarity(layout, meta, acts, params, blocks, enc, images, classifier_head(CLASSIFIER))
+    write_topics(meta, enc, topics, layout, params)
+    fam = experience.assess_familiarity(layout, meta, acts, params, encoder.blocks, enc, images,
+                                        classifier_head(CLASSIFIER))
     fam.novelty.encoder_version = encoder.version_
-    sim = {"kl_threshold": fam.threshold, "eps": params.similarity.eps, "sparse_floor": params.similarity.sparse_floor,
-           "kth": params.similarity.kth, "blocks": blocks}
-    bank_path = artifacts.write(bank_cols, BANK, bank_mod.bank_schema(k, width),
-                                bank_mod.bank_metadata(encoder.version_, to_dict(params), sim))
-    f = fam.frame
-    artifacts.write({**{c: f[c].to_numpy() for c in f.columns if c != "historical_accuracy"},
-                     "historical_accuracy": pa.array(f["historical_accuracy"].to_numpy(), pa.float32(),
-                                                     from_pandas=True)},
-                    FAMILIARITY, bank_mod.FAMILIARITY_SCHEMA, to_dict(params))
-
-    consec, grid, summary = experience.stability(layout, meta, params, blocks)
+    bank_path = write_bank(meta, fit, topics, layout, labels, encoder, fam, params)
+    write_familiarity(fam.frame, params)
+    consec, grid, summary = experience.stability(layout, meta, params, encoder.blocks)
     expr, lift, names = experience.interpret(topics, meta, labels, params)
     artifacts.write({c: lift[c].to_numpy() for c in lift.columns}, TOPIC_LABELS, LIFT_SCHEMA, to_dict(params))
-    recovery = experience.property_recovery(layout, meta["property"].to_numpy(), role, params.seed, blocks)
-    windows = report.window_report(f["familiarity"].to_numpy(), meta, params.novelty.windows,
-                                   params.novelty.false_alarm)
-    stream = report.stream_threshold(f["familiarity"].to_numpy(), meta, params.novelty.online_window,
-                                     params.novelty.false_alarm)
+    recovery = experience.property_recovery(layout, meta["property"].to_numpy(), role, params.seed, encoder.blocks)
+    familiarity = fam.frame["familiarity"].to_numpy()
+    windows = report.window_report(familiarity, meta, params.novelty.windows, params.novelty.false_alarm)
+    stream = report.stream_threshold(familiarity, meta, params.novelty.online_window, params.novelty.false_alarm)
     fam.novelty.window, fam.novelty.window_threshold = params.novelty.online_window, stream
     fam.novelty.save(NOVELTY)
-
     _plots(consec, grid, fam, meta, lift, names, expr, params)
-    seconds = {**enc.seconds, **fam.seconds, "total": time.perf_counter() - start}
     bank_bytes = bank_path.stat().st_size / max(1, int(fit.sum()))
-    metrics = {
+    artifacts.write_metrics("encode_obstacles", {
+        **encode_metrics(enc, role, params, bank_bytes, png_bytes),
+        **familiarity_metrics(fam, role, params, windows),
+        "stability": {key: r4(v) for key, v in summary.items()},
+        "property_from_topics": recovery,
+        "interpreter": {"named_topics": int(sum(bool(n) for n in names)),
+                        "names": {str(i): n for i, n in enumerate(names) if n}},
+    })
+    seconds = {**enc.seconds, **fam.seconds, "total": time.perf_counter() - start}
+    # timings vary run to run: kept out of the metrics so `dvc metrics diff` shows results only
+    artifacts.write_json({k: round(v, 1) for k, v in seconds.items()}, TIMINGS)
+    log.info("encode_obstacles done in %.0f s", seconds["total"])
+
+
+def encode_metrics(enc, role: np.ndarray, params: EncodeObstacleParams, bank_bytes: float, png_bytes: float) -> dict:
+    """The encoder's part of metrics/encode_obstacles.json: topics, vocabulary, tokens, likelihood, bytes."""
+    encoder, fit = enc.encoder, role == "fit"
+    k, width = encoder.n_topics, enc.layout.shape[1]
+    return {
         "topics": k,
         "documents": params.topics.documents,
-        "layout_blocks": blocks,
+        "layout_blocks": encoder.blocks,
         "vocabulary": encoder.front_end.n_vocab_,
         "tokens_per_frame": {s: round(float(enc.token_count[role == s].mean()), 1) for s in np.unique(role)},
         "frames_without_keypoints": int((enc.orb_tokens == 0).sum()),
@@ -129,6 +161,14 @@ def main() -> None:
         "bytes_per_experience": round(bank_bytes, 1),
         "topic_bytes_per_experience": 4 * (k + width),
         "compression_png_over_stored": round(png_bytes / bank_bytes, 1),
+    }
+
+
+def familiarity_metrics(fam, role: np.ndarray, params: EncodeObstacleParams, windows: dict) -> dict:
+    """The familiarity part: similarity, detection AUROCs (chosen on choose roles, reported apart), the
+    chosen model, paired differences, windows, the fault headline."""
+    f = fam.frame
+    return {
         "similarity": {"kl_threshold": r4(fam.threshold), "eps": params.similarity.eps,
                        "threshold_chosen_on": "calibrate" if params.similarity.kl_threshold == 0 else "params",
                        "median_similar": {s: float(np.median(f["similar_count"][role == s])) for s in np.unique(role)},
@@ -143,15 +183,7 @@ def main() -> None:
         "familiarity_paired": fam.paired,
         "familiarity_window": _round_tree(windows),
         "fault_headline": fam.headline,
-        "stability": {key: r4(v) for key, v in summary.items()},
-        "property_from_topics": recovery,
-        "interpreter": {"named_topics": int(sum(bool(n) for n in names)),
-                        "names": {str(i): n for i, n in enumerate(names) if n}},
     }
-    artifacts.write_metrics("encode_obstacles", metrics)
-    # timings vary run to run: kept out of the metrics so `dvc metrics diff` shows results only
-    artifacts.write_json({k: round(v, 1) for k, v in seconds.items()}, TIMINGS)
-    log.info("encode_obstacles done in %.0f s", seconds["total"])
 
 
 def _detection_metrics(scores: dict) -> dict:
@@ -189,7 +221,6 @@ def _plots(consec, grid, fam, meta, lift, names, expr, params) -> None:
     artifacts.save_figure(figures.grid_figure(grid, ENVIRONMENT_PROPERTIES,
                                               "Figure 37: mean KL between frames of two properties"),
                           PLOTS / "fig37_property_kl.png")
-    split = meta["split"].to_numpy()
     role = meta["role"].to_numpy()
     counts = {s: fam.frame["similar_count"].to_numpy()[role == s] for s in ("holdout", "test", "fault_holdout")
               if (role == s).any()}

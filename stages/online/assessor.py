@@ -3,7 +3,7 @@
 The same functions the stages call, in the same order: the classifier (stages.train.classifier),
 the frozen experience encoder (stages.encode.encoder), environment similarity against the memory
 bank (stages.encode.similarity, with the threshold the encode stage chose), and
-:func:`stages.predict.assess.assess_batch` (predictors, SHAP conditions, statements, analyzer).
+:func:`stages.predict.obstacles.assess.assess_batch` (predictors, SHAP conditions, statements, analyzer).
 What the Element Ingester adds (users' labels, new experiences) comes from an SQLite store and is
 used by the next query.
 """
@@ -26,7 +26,7 @@ from stages.encode.index import build_index
 from stages.encode.encoder import ExperienceEncoder
 from stages.online import trust
 from stages.online.store import ExperienceStore
-from stages.predict.assess import CompetencyModel, FrameEvidence, assess_batch
+from stages.predict.obstacles.assess import CompetencyModel, FrameEvidence, assess_batch
 from stages.train.classifier import infer_with_activations, load_model, to_tensor
 
 CLASSIFIER = Path("data/train/obstacle_classifier.pt")

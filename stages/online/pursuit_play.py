@@ -44,7 +44,7 @@ class Overlay:
 
 def load(root: Path) -> tuple[dict, dict[str, Predictor], GameParams]:
     """The manifest, its predictors and the game params, or an ArtifactError naming what is missing."""
-    from stages.predict.pursuit_competency import MANIFEST_SCHEMA, MANIFEST_VERSION
+    from stages.predict.pursuit.competency import MANIFEST_SCHEMA, MANIFEST_VERSION
 
     path = root / MANIFEST
     if not path.exists():
@@ -76,7 +76,7 @@ def overlays(game_id: int, root: Path = Path(".")) -> tuple[dict, list[Overlay],
 @functools.lru_cache(maxsize=8)
 def _replay(game_id: int, root: Path, _hashes: tuple) -> tuple[dict, list[Overlay], str, GameParams]:
     from stages.cluster.commitment import volatility_curve
-    from stages.predict.pursuit_history import cumulative_distance, prefix_features
+    from stages.predict.pursuit.history import cumulative_distance, prefix_features
     from stages.record.activations import recording
     from stages.schemas import activation_schema
     from stages.simulate.games import OBSERVATION_COLUMNS, observation_from_steps

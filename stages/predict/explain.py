@@ -10,6 +10,7 @@ towards the explained class (for the performance predictor: towards "correct").
 """
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -59,8 +60,12 @@ class Explainer:
         if self.predictor.kind == "hgb":
             v = np.asarray(self._explainer.shap_values(X))
         else:
-            v = np.asarray(self._explainer.shap_values(torch.as_tensor(X, dtype=torch.float32),
-                                                       check_additivity=False))
+            with warnings.catch_warnings():
+                # DeepLIFT passes gradients through modules it has no rule for; ours (Standardize, the
+                # log-odds difference) are affine, where the gradient is DeepLIFT's multiplier: exact
+                warnings.filterwarnings("ignore", message="unrecognized nn.Module", category=UserWarning)
+                v = np.asarray(self._explainer.shap_values(torch.as_tensor(X, dtype=torch.float32),
+                                                           check_additivity=False))
         if v.ndim == 3 and v.shape[0] != X.shape[0]:  # (classes, n, f) from older layouts
             v = np.moveaxis(v, 0, -1)
         if self.n_classes == 2:

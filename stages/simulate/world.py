@@ -93,91 +93,119 @@ class Path:
 # ----------------------------------------------------------------------------------------------
 # Obstacles
 # ----------------------------------------------------------------------------------------------
+def _building(rng):
+    hx, hy, hz = rng.uniform(2.0, 4.0), rng.uniform(2.0, 4.0), rng.uniform(2.0, 5.0)
+    return hx, hy, (Part("box", (hx, hy, hz), (0.0, 0.0, hz), "building"),)
+
+
+def _jersey_barrier(rng):
+    hx, hy = rng.uniform(1.0, 3.0), 0.3
+    return hx, hy, (Part("box", (hx, 0.3, 0.15), (0.0, 0.0, 0.15), "barrier"),
+                    Part("box", (hx, 0.13, 0.25), (0.0, 0.0, 0.55), "barrier"))
+
+
+def _wall(rng):
+    hx, hy, hz = rng.uniform(3.0, 6.0), 0.15, rng.uniform(0.9, 1.5)
+    return hx, hy, (Part("box", (hx, hy, hz), (0.0, 0.0, hz), "wall"),)
+
+
+def _red_smooth(rng):
+    r = rng.uniform(0.6, 1.2)
+    rz = r * rng.uniform(0.7, 1.3)
+    return r, r, (Part("ellipsoid", (r, r, rz), (0.0, 0.0, rz), "red_smooth"),)
+
+
+def _pole(rng):
+    r, hz = rng.uniform(0.08, 0.18), rng.uniform(1.5, 3.0)
+    return r, r, (Part("cylinder", (r, hz), (0.0, 0.0, hz), "pole"),)
+
+
+def _tree(rng):
+    r, hz = rng.uniform(0.15, 0.3), rng.uniform(1.0, 1.6)
+    crown = rng.uniform(1.2, 2.0)
+    return r, r, (Part("cylinder", (r, hz), (0.0, 0.0, hz), "bark"),
+                  Part("ellipsoid", (crown, crown, crown * 1.2), (0.0, 0.0, 2 * hz + crown), "leaves"))
+
+
+def _cone(rng):
+    # a traffic cone: three stacked, narrowing cylinders, orange with a white band
+    r, h = rng.uniform(0.25, 0.4), rng.uniform(0.7, 1.0)
+    return r, r, (Part("cylinder", (r, h * 0.2), (0.0, 0.0, h * 0.2), "cone"),
+                  Part("cylinder", (r * 0.7, h * 0.15), (0.0, 0.0, h * 0.55), "cone_band"),
+                  Part("cylinder", (r * 0.4, h * 0.15), (0.0, 0.0, h * 0.85), "cone"))
+
+
+def _fence(rng):
+    # thin posts with two rails: mostly see-through; the lower rail sits at LiDAR height
+    hx, hy = rng.uniform(2.0, 4.0), 0.05
+    n_posts = int(hx / 0.8) * 2 + 1
+    posts = tuple(Part("cylinder", (0.04, 0.6), (-hx + 2 * hx * i / (n_posts - 1), 0.0, 0.6), "fence")
+                  for i in range(n_posts))
+    return hx, hy, posts + (Part("box", (hx, 0.03, 0.03), (0.0, 0.0, 0.4), "fence"),
+                            Part("box", (hx, 0.03, 0.03), (0.0, 0.0, 1.1), "fence"))
+
+
+def _mirror_panel(rng):
+    hx, hy, hz = rng.uniform(1.0, 2.5), 0.06, rng.uniform(0.8, 1.8)
+    return hx, hy, (Part("box", (hx, hy, hz), (0.0, 0.0, hz), "mirror"),)
+
+
+def _crate(rng):
+    h = rng.uniform(0.35, 0.8)
+    hx, hy = h * rng.uniform(0.8, 1.4), h * rng.uniform(0.8, 1.4)
+    mat = CRATE_MATERIALS[int(rng.integers(len(CRATE_MATERIALS)))]
+    return hx, hy, (Part("box", (hx, hy, h), (0.0, 0.0, h), mat),)
+
+
+def _vehicle(rng):
+    # a parked car: body, cabin and four flattened-ellipsoid wheels
+    hx, hy = rng.uniform(1.8, 2.3), rng.uniform(0.8, 1.0)
+    mat = ("vehicle_blue", "vehicle_yellow")[int(rng.integers(2))]
+    wheels = tuple(Part("ellipsoid", (0.33, 0.1, 0.33), (sx * hx * 0.65, sy * (hy + 0.02), 0.33), "tyre")
+                   for sx in (-1, 1) for sy in (-1, 1))
+    return hx, hy, (Part("box", (hx, hy, 0.33), (0.0, 0.0, 0.6), mat),
+                    Part("box", (hx * 0.5, hy * 0.9, 0.3), (-hx * 0.1, 0.0, 1.2), "glass")) + wheels
+
+
+def _boulder(rng):
+    # a large blue sphere, half-buried: widest (r) at its centre, not far above the scan plane
+    r = rng.uniform(1.0, 1.8)
+    return r, r, (Part("sphere", (r,), (0.0, 0.0, 0.6 * r), "boulder"),)
+
+
+def _pillar(rng):
+    # three or four boxes stacked, purple and green in turn, each a little narrower than the one below
+    n = int(rng.integers(3, 5))
+    hx, hy = rng.uniform(0.45, 0.8), rng.uniform(0.45, 0.8)
+    first = int(rng.integers(2))
+    parts, z = [], 0.0
+    for i in range(n):
+        shrink = 1.0 - 0.12 * i
+        hz = rng.uniform(0.3, 0.5)
+        parts.append(Part("box", (hx * shrink, hy * shrink, hz), (0.0, 0.0, z + hz), PILLAR_MATERIALS[(first + i) % 2]))
+        z += 2 * hz
+    return hx, hy, tuple(parts)
+
+
+def _barrel(rng):
+    # an orange drum with two dark hoops (the hoops stand out 3 % of its radius: the footprint)
+    r, hz = rng.uniform(0.35, 0.5), rng.uniform(0.45, 0.6)
+    return 1.03 * r, 1.03 * r, (Part("cylinder", (r, hz), (0.0, 0.0, hz), "barrel"),
+                                Part("cylinder", (1.03 * r, 0.05 * hz), (0.0, 0.0, 0.6 * hz), "barrel_hoop"),
+                                Part("cylinder", (1.03 * r, 0.05 * hz), (0.0, 0.0, 1.4 * hz), "barrel_hoop"))
+
+
+# each kind's shape: (rng) -> (half extent x, half extent y, parts), its dimensions drawn from rng
+SHAPES = {"building": _building, "jersey_barrier": _jersey_barrier, "wall": _wall, "red_smooth": _red_smooth,
+          "pole": _pole, "tree": _tree, "cone": _cone, "fence": _fence, "mirror_panel": _mirror_panel,
+          "crate": _crate, "vehicle": _vehicle, "boulder": _boulder, "pillar": _pillar, "barrel": _barrel}
+
+
 def make_obstacle(kind: str, x: float, y: float, yaw: float, rng: np.random.Generator) -> Obstacle:
     """One obstacle of ``kind`` at (x, y, yaw) with seeded dimensions."""
-    if kind == "building":
-        hx, hy, hz = rng.uniform(2.0, 4.0), rng.uniform(2.0, 4.0), rng.uniform(2.0, 5.0)
-        parts = (Part("box", (hx, hy, hz), (0.0, 0.0, hz), "building"),)
-    elif kind == "jersey_barrier":
-        hx, hy = rng.uniform(1.0, 3.0), 0.3
-        parts = (Part("box", (hx, 0.3, 0.15), (0.0, 0.0, 0.15), "barrier"),
-                 Part("box", (hx, 0.13, 0.25), (0.0, 0.0, 0.55), "barrier"))
-    elif kind == "wall":
-        hx, hy, hz = rng.uniform(3.0, 6.0), 0.15, rng.uniform(0.9, 1.5)
-        parts = (Part("box", (hx, hy, hz), (0.0, 0.0, hz), "wall"),)
-    elif kind == "red_smooth":
-        r = rng.uniform(0.6, 1.2)
-        rz = r * rng.uniform(0.7, 1.3)
-        hx = hy = r
-        parts = (Part("ellipsoid", (r, r, rz), (0.0, 0.0, rz), "red_smooth"),)
-    elif kind == "pole":
-        r, hz = rng.uniform(0.08, 0.18), rng.uniform(1.5, 3.0)
-        hx = hy = r
-        parts = (Part("cylinder", (r, hz), (0.0, 0.0, hz), "pole"),)
-    elif kind == "tree":
-        r, hz = rng.uniform(0.15, 0.3), rng.uniform(1.0, 1.6)
-        crown = rng.uniform(1.2, 2.0)
-        hx = hy = r
-        parts = (Part("cylinder", (r, hz), (0.0, 0.0, hz), "bark"),
-                 Part("ellipsoid", (crown, crown, crown * 1.2), (0.0, 0.0, 2 * hz + crown), "leaves"))
-    elif kind == "cone":
-        # a traffic cone: three stacked, narrowing cylinders, orange with a white band
-        r, h = rng.uniform(0.25, 0.4), rng.uniform(0.7, 1.0)
-        hx = hy = r
-        parts = (Part("cylinder", (r, h * 0.2), (0.0, 0.0, h * 0.2), "cone"),
-                 Part("cylinder", (r * 0.7, h * 0.15), (0.0, 0.0, h * 0.55), "cone_band"),
-                 Part("cylinder", (r * 0.4, h * 0.15), (0.0, 0.0, h * 0.85), "cone"))
-    elif kind == "fence":
-        # thin posts with two rails: mostly see-through; the lower rail sits at LiDAR height
-        hx, hy = rng.uniform(2.0, 4.0), 0.05
-        n_posts = int(hx / 0.8) * 2 + 1
-        posts = tuple(Part("cylinder", (0.04, 0.6), (-hx + 2 * hx * i / (n_posts - 1), 0.0, 0.6), "fence")
-                      for i in range(n_posts))
-        parts = posts + (Part("box", (hx, 0.03, 0.03), (0.0, 0.0, 0.4), "fence"),
-                         Part("box", (hx, 0.03, 0.03), (0.0, 0.0, 1.1), "fence"))
-    elif kind == "mirror_panel":
-        hx, hy, hz = rng.uniform(1.0, 2.5), 0.06, rng.uniform(0.8, 1.8)
-        parts = (Part("box", (hx, hy, hz), (0.0, 0.0, hz), "mirror"),)
-    elif kind == "crate":
-        h = rng.uniform(0.35, 0.8)
-        hx, hy = h * rng.uniform(0.8, 1.4), h * rng.uniform(0.8, 1.4)
-        mat = CRATE_MATERIALS[int(rng.integers(len(CRATE_MATERIALS)))]
-        parts = (Part("box", (hx, hy, h), (0.0, 0.0, h), mat),)
-    elif kind == "vehicle":
-        # a parked car: body, cabin and four flattened-ellipsoid wheels
-        hx, hy = rng.uniform(1.8, 2.3), rng.uniform(0.8, 1.0)
-        mat = ("vehicle_blue", "vehicle_yellow")[int(rng.integers(2))]
-        wheels = tuple(Part("ellipsoid", (0.33, 0.1, 0.33), (sx * hx * 0.65, sy * (hy + 0.02), 0.33), "tyre")
-                       for sx in (-1, 1) for sy in (-1, 1))
-        parts = (Part("box", (hx, hy, 0.33), (0.0, 0.0, 0.6), mat),
-                 Part("box", (hx * 0.5, hy * 0.9, 0.3), (-hx * 0.1, 0.0, 1.2), "glass")) + wheels
-    elif kind == "boulder":
-        # a large blue sphere, half-buried: widest (r) at its centre, not far above the scan plane
-        r = rng.uniform(1.0, 1.8)
-        hx = hy = r
-        parts = (Part("sphere", (r,), (0.0, 0.0, 0.6 * r), "boulder"),)
-    elif kind == "pillar":
-        # three or four boxes stacked, purple and green in turn, each a little narrower than the one below
-        n = int(rng.integers(3, 5))
-        hx, hy = rng.uniform(0.45, 0.8), rng.uniform(0.45, 0.8)
-        first = int(rng.integers(2))
-        parts, z = [], 0.0
-        for i in range(n):
-            shrink = 1.0 - 0.12 * i
-            hz = rng.uniform(0.3, 0.5)
-            parts.append(Part("box", (hx * shrink, hy * shrink, hz), (0.0, 0.0, z + hz),
-                              PILLAR_MATERIALS[(first + i) % 2]))
-            z += 2 * hz
-        parts = tuple(parts)
-    elif kind == "barrel":
-        # an orange drum with two dark hoops (the hoops stand out 3 % of its radius: the footprint)
-        r, hz = rng.uniform(0.35, 0.5), rng.uniform(0.45, 0.6)
-        hx = hy = 1.03 * r
-        parts = (Part("cylinder", (r, hz), (0.0, 0.0, hz), "barrel"),
-                 Part("cylinder", (1.03 * r, 0.05 * hz), (0.0, 0.0, 0.6 * hz), "barrel_hoop"),
-                 Part("cylinder", (1.03 * r, 0.05 * hz), (0.0, 0.0, 1.4 * hz), "barrel_hoop"))
-    else:
+    if kind not in SHAPES:
         raise ValueError(f"unknown obstacle kind {kind!r}; known: {', '.join(OBSTACLE_KINDS)}")
+    hx, hy, parts = SHAPES[kind](rng)
     return Obstacle(kind, float(x), float(y), float(yaw), float(hx), float(hy), parts)
 
 

@@ -7,6 +7,7 @@ dvclive/train_obstacles/.
 """
 from __future__ import annotations
 
+import functools
 import logging
 
 from stages import artifacts
@@ -21,6 +22,14 @@ LIVE_DIR = "dvclive/train_obstacles"
 TIMINGS = artifacts.DATA_DIR / "train" / "obstacle_timings.json"
 
 
+def log_epoch(live, _epoch: int, record: dict) -> None:
+    """One epoch's training record as a dvclive step."""
+    for key, value in record.items():
+        if key != "epoch":
+            live.log_metric(key, value)
+    live.next_step()
+
+
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     params = load_params(ObstacleTrainParams, "train.obstacles")
@@ -31,14 +40,9 @@ def main() -> None:
     from dvclive import Live
 
     with Live(LIVE_DIR, dvcyaml=None, save_dvc_exp=False, report=None) as live:
-        def on_epoch(_epoch: int, record: dict) -> None:
-            for key, value in record.items():
-                if key != "epoch":
-                    live.log_metric(key, value)
-            live.next_step()
-
         result = train_classifier(frames.images[split.fit], frames.blocked[split.fit], params,
-                                  frames.images[split.val], frames.blocked[split.val], on_epoch)
+                                  frames.images[split.val], frames.blocked[split.val],
+                                  functools.partial(log_epoch, live))
     save_model(result.model, MODEL)
 
     metrics = {"frames": {"fit": int(split.fit.sum()), "val": int(split.val.sum()), "test": int(split.test.sum())},

@@ -19,6 +19,7 @@ and at each validation) in data/train/pursuit_timings.json, never in a committed
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import time
 from pathlib import Path
@@ -83,6 +84,14 @@ def write_named(result: JobResult, seeds: list[JobResult], params: TrainPursuitP
     })
 
 
+def job_done(bar: tqdm, _i: int, result: JobResult) -> None:
+    """A finished job: the progress bar and one log line."""
+    bar.update(1)
+    log.info("%s seed %d: selection capture rate %.3f (best validation %.3f at step %d, %.1f min)",
+             result.job.variant, result.job.seed, result.log.select_capture_rate,
+             result.log.best_capture_rate, result.log.best_step, result.log.rows[-1]["wall_min"])
+
+
 def main() -> None:
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     ap = argparse.ArgumentParser(description=__doc__)
@@ -97,14 +106,8 @@ def main() -> None:
     jobs = training_jobs(params, tuple(args.variants))
     t0 = time.perf_counter()
     with tqdm(total=len(jobs), desc="train_pursuit jobs", unit="job") as bar:
-        def done(i: int, result: JobResult) -> None:
-            bar.update(1)
-            log.info("%s seed %d: selection capture rate %.3f (best validation %.3f at step %d, %.1f min)",
-                     result.job.variant, result.job.seed, result.log.select_capture_rate,
-                     result.log.best_capture_rate, result.log.best_step, result.log.rows[-1]["wall_min"])
-
         results = run_jobs(train_job, jobs, params, game, scenarios, executor=args.executor,
-                           threads=params.torch_threads, on_done=done)
+                           threads=params.torch_threads, on_done=functools.partial(job_done, bar))
     wall = (time.perf_counter() - t0) / 60
     # Gathered only now, in job order: the same files whichever executor ran the jobs and in which order.
     keep = {seed_model_path(r.job.variant, r.job.seed) for r in results if not r.job.named}

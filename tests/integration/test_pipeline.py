@@ -23,7 +23,7 @@ import numpy as np
 from stages.artifacts import read_table
 from stages.encode.bank import FAMILIARITY_SCHEMA, bank_schema, topic_matrix, topics_schema
 from stages.encode.encoder import ExperienceEncoder
-from stages.predict.assess import CONTINUE, OVERRIDE, CompetencyModel, FrameEvidence, assess
+from stages.predict.obstacles.assess import CONTINUE, OVERRIDE, CompetencyModel, FrameEvidence, assess
 from stages.schemas import GAMES_SCHEMA, STEPS_SCHEMA
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 
@@ -210,8 +210,8 @@ def check_encode_artifacts(root: Path) -> dict:
 def check_cluster_and_predict_artifacts(root: Path, k_topics: int, width: int) -> None:
     """Every frame has a strategy and an assessment; the bank's strategy column is filled; the saved
     competency model, loaded as the service loads it, assesses a frame exactly as the stage did."""
-    from stages.cluster.obstacles import STRATEGIES_SCHEMA
-    from stages.predict.obstacles import assessments_schema
+    from stages.cluster.obstacles.frames import STRATEGIES_SCHEMA
+    from stages.predict.obstacles.inputs import assessments_schema
 
     topics = read_table(root / "data/encode/obstacle_topics.parquet", topics_schema(k_topics, width))
     strat = read_table(root / "data/cluster/obstacle_strategies.parquet", STRATEGIES_SCHEMA).to_pandas()
@@ -226,11 +226,13 @@ def check_cluster_and_predict_artifacts(root: Path, k_topics: int, width: int) -
     a = read_table(root / "data/predict/obstacle_assessments.parquet", assessments_schema()).to_pandas()
     assert a["frame_id"].tolist() == strat["frame_id"].tolist()
     assert set(a["decision"]) <= {CONTINUE, OVERRIDE}
-    assert ((a["decision"] == OVERRIDE) == (a["reasons"].map(len) > 0)).all()
     assert a["statements"].map(len).min() >= 4
     pm = json.loads((root / "metrics/predict_obstacles.json").read_text())
     assert pm["triage"]["frames"] == sum(pm["triage"]["composition"].values())
     assert pm["performance"]["test"]["_frames"]["n"] == int((a["role"] == "test").sum())
+    for r, share in pm["analyzer"]["override_share"].items():   # the metrics say what the table holds
+        if (a["role"] == r).any():
+            assert share == round(float((a["decision"][a["role"] == r] == OVERRIDE).mean()), 4), r
 
     model = CompetencyModel.load(root / "data/predict/obstacle_models/competency.json")
     fam = read_table(root / "data/encode/obstacle_familiarity.parquet", FAMILIARITY_SCHEMA).to_pandas()

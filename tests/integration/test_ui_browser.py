@@ -20,7 +20,7 @@ pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[2]
 UI_TIMEOUT_S = 30
-from stages.predict.assess import CONTINUE, OVERRIDE  # noqa: E402
+from stages.predict.obstacles.assess import CONTINUE, OVERRIDE  # noqa: E402
 from tests.integration.serving import caml_serve  # noqa: E402
 
 

@@ -33,7 +33,7 @@ PURSUIT_MODULES = ("stages.cluster.pursuit", "stages.simulate.pursuit", "stages.
 
 
 def test_obstacle_front_end_reuses_the_core_without_any_pursuit_module():
-    code = ("import sys, stages.cluster.obstacles as o, stages.cluster.core as c; "
+    code = ("import sys, stages.cluster.obstacles.frames as o, stages.cluster.core as c; "
             "assert o.core is c; "
             f"bad=[m for m in sys.modules if m.startswith({PURSUIT_MODULES!r})]; assert not bad, bad")
     run = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True)

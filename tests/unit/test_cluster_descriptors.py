@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stages.cluster.pursuit_descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
+from stages.cluster.pursuit.descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
 from stages.params import DescriptorParams
 
 

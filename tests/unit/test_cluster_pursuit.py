@@ -8,14 +8,15 @@ import pyarrow as pa
 import pytest
 
 from stages import artifacts
-from stages.cluster import figures, pursuit_figures
+from stages.cluster import figures
+from stages.cluster.pursuit import figures as pursuit_figures
 from stages.cluster.behaviours import assemble
 from stages.cluster.commitment import commitments
 from stages.cluster.core import gallery_picks
-from stages.cluster.pursuit import COMMITMENT_SCHEMA, STRATEGIES_SCHEMA
-from stages.cluster.pursuit_io import iter_activations
+from stages.schemas import COMMITMENT_SCHEMA, STRATEGIES_SCHEMA
+from stages.cluster.pursuit.io import iter_activations
 from stages.schemas import PURSUIT_ACTIVATIONS_SCHEMA
-from stages.cluster.pursuit_analysis import OUTCOMES, ProbeRows, introspect
+from stages.cluster.pursuit.analysis import OUTCOMES, ProbeRows, introspect
 from stages.params import ClusterPursuitParams, EmbeddingParams, KChoiceParams
 
 

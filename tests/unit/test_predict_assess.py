@@ -12,8 +12,8 @@ from threadpoolctl import threadpool_limits
 from stages.artifacts import ArtifactError
 from stages.encode.interpreter import TopicExpression
 from stages.params import MLPParams, TreeModelParams
-from stages.predict import features as feat
-from stages.predict.assess import (CONTINUE, MANIFEST_SCHEMA, OVERRIDE, CompetencyModel, FrameEvidence, Thresholds,
+from stages.predict.obstacles import features as feat
+from stages.predict.obstacles.assess import (CONTINUE, MANIFEST_SCHEMA, OVERRIDE, CompetencyModel, FrameEvidence, Thresholds,
                                    assess, assess_batch, decide, statements)
 from stages.predict.explain import Condition, Explainer, conditions
 from stages.predict.models import Calibration, Predictor, make_model
@@ -165,7 +165,6 @@ def test_assess_batch_agrees_with_the_predictors_and_thresholds(model, frames, b
         assert a.familiar == (frames["count"][i] >= 2)
         assert a.expected_accuracy == expected[i]
         assert a.suitable == (expected[i] >= 0.7)
-        assert (a.decision, a.reasons) == decide(a.familiar, a.expected_accuracy, TH)
         assert a.strategy == model.strategy.classes[int(np.argmax(sp[i]))]
         assert a.strategy_label == STRATEGY_NAMES[a.strategy]
         assert a.strategy_probability == sp[i].max()
@@ -176,8 +175,12 @@ def test_assess_batch_agrees_with_the_predictors_and_thresholds(model, frames, b
     assert {a.decision for a in batch} == {CONTINUE, OVERRIDE}
     assert {a.reasons for a in batch} == {(), ("unfamiliar",), ("low expected performance",),
                                           ("unfamiliar", "low expected performance")}
-    # The model has learnt the rule: frames with a big topic 0 are expected to go wrong.
+    # The model has learnt the rule: frames with a big topic 0 are expected to go wrong. Frame 0 has
+    # no similar experience either, so both reasons hold, in the analyzer's order.
     assert batch[0].expected_accuracy < 0.5 and batch[0].strategy == 2
+    assert (batch[0].decision, batch[0].reasons) == (OVERRIDE, ("unfamiliar", "low expected performance"))
+    for i in range(0, 40, 6):                                   # 0 similar experiences: never passed
+        assert batch[i].decision == OVERRIDE and batch[i].reasons[0] == "unfamiliar"
 
 
 def test_conditions_are_the_top_abs_shap_features(model, frames, batch):
@@ -215,8 +218,7 @@ def test_assess_one_frame_equals_the_batch_row(model, frames, batch):
     for i in (0, 7):
         one = FrameEvidence(frames["topics"][i], float(frames["p"][i]), int(frames["count"][i]),
                             float(frames["hist"][i]), ENCODER)
-        assert assess(one, model) == batch[i]
-        assert assess(one, model) == assess_batch(one, model)[0]
+        assert assess(one, model) == batch[i]                  # alone, as in a batch of 40
     with pytest.raises(ValueError, match="one frame"):
         assess(evidence(frames, slice(0, 2)), model)
 

@@ -3,7 +3,7 @@ similarity features' exact values."""
 import numpy as np
 import pytest
 
-from stages.predict import features as feat
+from stages.predict.obstacles import features as feat
 
 TOPICS = np.array([[0.7, 0.2, 0.1],
                    [0.1, 0.8, 0.1],

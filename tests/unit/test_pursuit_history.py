@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from stages.params import BaselineParams, GameParams, PursuitScenarioParams
-from stages.predict.pursuit_history import Held, PlaySettings, play_and_record
+from stages.predict.pursuit.history import Held, PlaySettings, play_and_record
 from stages.simulate.baselines import make_baselines
 from stages.simulate.play import play_games
 from stages.simulate.scenarios import make_scenario_sets

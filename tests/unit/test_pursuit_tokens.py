@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from stages.encode.topics import TopicModel
-from stages.predict.pursuit_competency import BinnedRate, fit_calibrated, probability_scores
+from stages.predict.pursuit.competency import BinnedRate, fit_calibrated, probability_scores
 from stages.params import TreeModelParams
-from stages.predict.pursuit_tokens import PrefixTokeniser
+from stages.encode.pursuit.tokens import PrefixTokeniser
 
 
 def test_bins_units_and_layout():

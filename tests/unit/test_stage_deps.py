@@ -42,10 +42,16 @@ def imported_modules(path: Path) -> set[str]:
     return out
 
 
+def _has_code(path: Path) -> bool:
+    """More than a docstring (a package's docstring changes no stage's output)."""
+    body = ast.parse(path.read_text()).body
+    return any(not (isinstance(n, ast.Expr) and isinstance(n.value, ast.Constant)) for n in body)
+
+
 def closure(entry: str) -> set[str]:
     """Repo-relative files of ``entry`` and everything it imports inside stages/, transitively."""
     seen: set[str] = set()
-    todo = [entry]
+    todo = [entry, f"{entry}.__main__"]          # a package entry (python -m a.b) runs a/b/__main__.py
     files: set[str] = set()
     while todo:
         name = todo.pop()
@@ -55,7 +61,7 @@ def closure(entry: str) -> set[str]:
         f = module_file(name)
         if f is None:
             continue
-        if f.name != "__init__.py" or f.read_text().strip():
+        if f.name != "__init__.py" or _has_code(f):
             files.add(f.relative_to(ROOT).as_posix())
         parts = name.split(".")
         todo += [".".join(parts[:i]) for i in range(2, len(parts))]     # parent packages run too
@@ -87,7 +93,7 @@ def test_stage_deps_hold_the_import_closure(name):
 def test_closure_follows_lazy_and_from_imports(tmp_path):
     # the predict stage imports stages.predict.confidnet at module level and the explainers lazily
     files = closure("stages.predict.obstacles")
-    assert {"stages/predict/obstacles.py", "stages/predict/explain.py", "stages/predict/confidnet.py",
+    assert {"stages/predict/obstacles/__main__.py", "stages/predict/explain.py", "stages/predict/confidnet.py",
             "stages/encode/interpreter.py", "stages/artifacts.py"} <= files
     assert "stages/params.py" not in files
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from stages.predict.supervisor import (WaitOutcomes, abort_tradeoff, oracle, saved_at_loss, supervise,
+from stages.predict.pursuit.supervisor import (WaitOutcomes, abort_tradeoff, oracle, saved_at_loss, supervise,
                                        tradeoff)
 
 # 4 games × 3 decision times (t = 0, N, 2N).

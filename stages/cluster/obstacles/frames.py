@@ -1,4 +1,4 @@
-"""Stage cluster_obstacles: the obstacle classifier's behaviours → strategies (Chapter 4 §4).
+"""The obstacle classifier's behaviours → strategies (Chapter 4 §4): the steps of cluster_obstacles.
 
 The obstacle front end of the generic clusterer: one item = one frame, its behaviour the 4096
 post-ReLU penultimate activations, its outcome the classifier's performance (correct / incorrect).
@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import logging
 import shutil
-import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,13 +24,14 @@ import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.compute as pc
+import pyarrow.parquet as pq
 
 from stages import artifacts
 from stages.cluster import core, figures
 from stages.cluster.embedding import separability
 from stages.cluster.strategies import StrategyClusterer, weighted_outcome_entropy
 from stages.encode.bank import bank_schema
-from stages.params import ClusterObstacleParams, load_params, to_dict
+from stages.params import ClusterObstacleParams
 from stages.record.recording import read_obstacle_recording
 from stages.simulate.camera import decode_png
 from stages.simulate.frames import FRAMES_SCHEMA
@@ -166,60 +166,74 @@ def r4(x) -> float | None:
     return None if x is None or not np.isfinite(x) else round(float(x), 4)
 
 
-def main() -> None:
-    logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
-    params = load_params(ClusterObstacleParams, "cluster.obstacles")
-    start = time.perf_counter()
+@dataclass
+class StrategyNames:
+    """What each strategy gathers on the fit split: its properties (Figure 47) and expert labels (Figure
+    48) by lift, its accuracy, and the name made of them."""
+
+    names: dict[int, str]
+    lift_props: pd.DataFrame
+    label_counts: pd.DataFrame
+    accuracy: dict[int, float]
+
+
+def read_inputs() -> tuple[pd.DataFrame, np.ndarray, list]:
+    """The recording (metadata, activations) and each frame's expert labels, checked by frame id."""
     meta, acts = read_obstacle_recording()
     labels = artifacts.read(FRAMES, FRAMES_SCHEMA, columns=["frame_id", "labels"])
     if not np.array_equal(labels.column("frame_id").to_numpy(), meta["frame_id"].to_numpy()):
         raise artifacts.ArtifactError(f"{artifacts.artifact_path(FRAMES)}: frame ids do not match the recording "
                                       "(rerun record_obstacles)")
-    expert = labels.column("labels").to_pylist()
-    split, correct = meta["split"].to_numpy(), meta["correct"].to_numpy()
-    t = time.perf_counter()
-    fs = cluster_frames(acts, split, correct, params)
-    cluster_s = time.perf_counter() - t
-    c = fs.clusterer
-    s = fs.strategy
-    fit = split == "fit"
+    return meta, acts, labels.column("labels").to_pylist()
 
-    # Why (properties, Figure 47) and which expert labels (Figure 48) each strategy gathers, on the fit split.
+
+def name_strategies(fs: FrameStrategies, meta: pd.DataFrame, expert: list, fit: np.ndarray,
+                    min_lift: float) -> StrategyNames:
+    """Name every strategy from the ``fit`` frames only (``mixed`` where nothing stands out)."""
+    s, correct = fs.strategy, meta["correct"].to_numpy()
     lift_props = core.lift_table(s[fit], meta["property"].to_numpy()[fit])
     fit_labels = [x for x, f in zip(expert, fit) if f]
     lift_labels = core.lift_table(s[fit], fit_labels)
-    label_counts = core.crosstab_counts(s[fit], fit_labels)
     acc = {int(k): float(correct[fit & (s == k)].mean()) for k in np.unique(s[fit])}
-    names = strategy_names(lift_props, lift_labels, acc, params.label_min_lift)
-    for k in range(c.n_clusters_):
+    names = strategy_names(lift_props, lift_labels, acc, min_lift)
+    for k in range(fs.clusterer.n_clusters_):
         names.setdefault(k, "mixed")
+    return StrategyNames(names, lift_props, core.crosstab_counts(s[fit], fit_labels), acc)
 
-    frame = pd.DataFrame({"frame_id": meta["frame_id"].astype(np.int64), "split": split, "world": meta["world"],
-                          "property": meta["property"], "fitted": fs.fitted, "x": fs.embedding[:, 0],
-                          "y": fs.embedding[:, 1 % fs.embedding.shape[1]], "strategy": s.astype(np.int32),
-                          "strategy_label": [names[int(k)] for k in s], "correct": correct.astype(bool)})
-    run_meta = {"cluster": to_dict(params)}
-    artifacts.write(pa.Table.from_pandas(frame, preserve_index=False), STRATEGIES, STRATEGIES_SCHEMA, run_meta)
-    core.save_clusterer(c, CLUSTERER)
+
+def strategies_table(meta: pd.DataFrame, fs: FrameStrategies, names: dict[int, str]) -> pd.DataFrame:
+    """Every frame's embedding and strategy (the rows of data/cluster/obstacle_strategies.parquet)."""
+    s = fs.strategy
+    return pd.DataFrame({"frame_id": meta["frame_id"].astype(np.int64), "split": meta["split"].to_numpy(),
+                         "world": meta["world"], "property": meta["property"], "fitted": fs.fitted,
+                         "x": fs.embedding[:, 0], "y": fs.embedding[:, 1 % fs.embedding.shape[1]],
+                         "strategy": s.astype(np.int32), "strategy_label": [names[int(k)] for k in s],
+                         "correct": meta["correct"].to_numpy().astype(bool)})
+
+
+def write_bank_with_strategies(frame_ids: np.ndarray, strategy: np.ndarray) -> None:
+    """The encoder's memory bank with its strategy column filled, under the bank's own run params."""
     bank_path = artifacts.artifact_path(BANK_IN)
-    import pyarrow.parquet as pq
-
     sch = pq.read_schema(bank_path)
     bschema = bank_schema(sch.field("topics").type.list_size, sch.field("layout").type.list_size)
     bank = artifacts.read(BANK_IN, bschema)
-    stored = artifacts.read_params(bank_path)
-    artifacts.write(fill_bank_strategies(bank, frame["frame_id"].to_numpy(), s), BANK_OUT, bschema, stored)
+    artifacts.write(fill_bank_strategies(bank, frame_ids, strategy), BANK_OUT, bschema,
+                    artifacts.read_params(bank_path))
 
-    # Figures and series.
-    outcome = np.where(correct, "correct", "incorrect")
+
+def write_figures(frame: pd.DataFrame, fs: FrameStrategies, named: StrategyNames, fit: np.ndarray,
+                  seed: int) -> None:
+    """Figures 44–48 and their CSV series, from the ``fit`` frames (the embedding sample: all frames)."""
+    c, s, names = fs.clusterer, fs.strategy, named.names
+    outcome = np.where(frame["correct"].to_numpy(), "correct", "incorrect")
     elbow = pd.DataFrame(c.sweep_)
     summary = core.outcome_shares(s[fit], outcome[fit], OUTCOMES).assign(
         label=lambda d: [names[int(k)] for k in d["strategy"]])
     artifacts.write_csv(elbow, PLOTS / "elbow.csv")
     artifacts.write_csv(summary, PLOTS / "strategies.csv")
-    artifacts.write_csv(lift_props, PLOTS / "strategy_property_lift.csv")
-    artifacts.write_csv(label_counts.reset_index(), PLOTS / "strategy_label_counts.csv")
-    sample = frame.sample(n=min(len(frame), 4000), random_state=params.seed).sort_index()
+    artifacts.write_csv(named.lift_props, PLOTS / "strategy_property_lift.csv")
+    artifacts.write_csv(named.label_counts.reset_index(), PLOTS / "strategy_label_counts.csv")
+    sample = frame.sample(n=min(len(frame), 4000), random_state=seed).sort_index()
     artifacts.write_csv(sample.assign(strategy=sample["strategy"].astype(str))[["frame_id", "split", "x", "y",
                                                                                 "strategy", "correct"]],
                         PLOTS / "embedding.csv")
@@ -229,13 +243,17 @@ def main() -> None:
     artifacts.save_figure(figures.embedding_by_outcome(fs.embedding[fit], outcome[fit],
                                                        "fit frames by performance"),
                           PLOTS / "fig46_embedding_by_performance.png")
-    artifacts.save_figure(figures.lift_heatmap(lift_props), PLOTS / "fig47_strategy_property_lift.png")
-    artifacts.save_figure(figures.count_heatmap(label_counts), PLOTS / "fig48_strategy_label_counts.png")
-    t = time.perf_counter()
-    picks = core.gallery_picks(frame[fit], params.gallery_per_strategy, params.seed, id_column="frame_id")
-    n_sheets = write_gallery(picks, names)
-    gallery_s = time.perf_counter() - t
+    artifacts.save_figure(figures.lift_heatmap(named.lift_props), PLOTS / "fig47_strategy_property_lift.png")
+    artifacts.save_figure(figures.count_heatmap(named.label_counts), PLOTS / "fig48_strategy_label_counts.png")
 
+
+def cluster_metrics(fs: FrameStrategies, named: StrategyNames, split: np.ndarray, correct: np.ndarray,
+                    params: ClusterObstacleParams, n_sheets: int) -> dict:
+    """metrics/cluster_obstacles.json: k and how it was chosen, the embedding's separability of
+    correct vs incorrect (on the fitted sample), the strategies per split and each strategy's accuracy."""
+    c, s, names = fs.clusterer, fs.strategy, named.names
+    fit = split == "fit"
+    outcome = np.where(correct, "correct", "incorrect")
     sep = separability(fs.embedding[fs.fitted], outcome[fs.fitted], params.knn_neighbors, params.cv_folds,
                        params.seed)
     per_split = {}
@@ -245,26 +263,17 @@ def main() -> None:
             per_split[name] = {"frames": int(m.sum()),
                                "strategies_used": int(len(np.unique(s[m]))),
                                "largest_strategy_share": r4(np.bincount(s[m]).max() / m.sum())}
-    metrics = {
-        "frames": int(len(frame)), "fit_sample": int(fs.fitted.sum()),
+    return {
+        "frames": int(len(s)), "fit_sample": int(fs.fitted.sum()),
         "k": {"chosen": int(c.n_clusters_), "knee": int(c.knee_),
               "elbow_candidates": [int(k) for k in c.elbow_candidates_], "forced": bool(params.k.force_k),
               "outcome_entropy": r4(weighted_outcome_entropy(c.labels_, outcome[fs.fitted]))},
         "separability_correct": {k: r4(v) for k, v in sep.items()},
         "splits": per_split,
         "strategies": {f"s{k:02d}": {
-            "label": names[k], "fit_frames": int((fit & (s == k)).sum()), "fit_accuracy": r4(acc.get(k)),
+            "label": names[k], "fit_frames": int((fit & (s == k)).sum()), "fit_accuracy": r4(named.accuracy.get(k)),
             "val_accuracy": r4(correct[(split == "val") & (s == k)].mean()) if ((split == "val") & (s == k)).any() else None,
             "test_share": r4(((split == "test") & (s == k)).sum() / max(1, (split == "test").sum())),
         } for k in range(c.n_clusters_)},
         "gallery_sheets": n_sheets,
     }
-    artifacts.write_metrics("cluster_obstacles", metrics)
-    timings = {"cluster_s": round(cluster_s, 1), **{k: round(v, 1) for k, v in c.timings_.items()},
-               "gallery_s": round(gallery_s, 1), "stage_s": round(time.perf_counter() - start, 1)}
-    artifacts.write_json(timings, OUT / "obstacle_timings.json")
-    log.info("k = %d (knee %d); %d frames assigned; timings %s", c.n_clusters_, c.knee_, len(frame), timings)
-
-
-if __name__ == "__main__":
-    main()

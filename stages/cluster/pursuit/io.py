@@ -16,9 +16,9 @@ from tqdm import tqdm
 
 from stages import artifacts
 from stages.cluster.behaviours import Behaviours, assemble
-from stages.cluster import pursuit_figures
+from stages.cluster.pursuit import figures as pursuit_figures
 from stages.cluster.commitment import commitments
-from stages.cluster.pursuit_analysis import ProbeRows
+from stages.cluster.pursuit.analysis import ProbeRows
 from stages.params import ClusterPursuitParams, GameParams
 from stages.schemas import GAMES_SCHEMA, PURSUIT_ACTIVATIONS_SCHEMA, STEPS_SCHEMA, run_bounds
 from stages.simulate.dynamics import max_turn

@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from stages import artifacts
-from stages.predict import features as feat
+from stages.predict.obstacles import features as feat
 from stages.encode.interpreter import TopicExpression
 from stages.predict.explain import Condition, Explainer, conditions
 from stages.predict.models import Predictor, read_versioned_json

@@ -21,7 +21,7 @@ import pandas as pd
 from stages.cluster.behaviours import resample
 from stages.cluster.commitment import volatility_curve
 from stages.params import GameParams
-from stages.predict.pursuit_tokens import PrefixTokeniser
+from stages.encode.pursuit.tokens import PrefixTokeniser
 from stages.record.activations import recording
 from stages.schemas import activation_schema, run_bounds
 from stages.simulate.games import OBSERVATION_COLUMNS, observation_from_steps

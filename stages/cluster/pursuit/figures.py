@@ -150,7 +150,7 @@ def gallery_name(row: Mapping) -> str:
 
 def write_figures(result, games: pd.DataFrame, params, plots: Path) -> None:
     """The cluster stage's CSV series and Figures 17–25 (plus the commitment-vs-length control) of an
-    :class:`~stages.cluster.pursuit_analysis.Introspection`."""
+    :class:`~stages.cluster.pursuit.analysis.Introspection`."""
     frame = (result.strategies[["game_id", "strategy", "outcome"]]
              .merge(result.commitment[["game_id", "commitment", "normalised_commitment", "steps"]], on="game_id"))
     s, summary = result.strategies, result.summary

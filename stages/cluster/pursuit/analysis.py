@@ -19,7 +19,7 @@ from stages.cluster.commitment import Volatility, compare_groups, length_control
 from stages.cluster.core import make_clusterer, make_embedder, outcome_shares
 from stages.cluster.embedding import separability
 from stages.cluster.inputs_vs_behaviours import linear_probe, outcome_gain, strategy_agreement
-from stages.cluster.pursuit_descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
+from stages.cluster.pursuit.descriptors import DESCRIPTORS, suggest_label, trajectory_descriptors
 from stages.cluster.strategies import StrategyClusterer, weighted_outcome_entropy
 from stages.params import ClusterPursuitParams
 from stages.schemas import OUTCOME_NAMES, angle_class
@@ -221,9 +221,22 @@ def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
     com_metrics = commitment_metrics(pd.DataFrame({
         "outcome": frame["outcome"], "commitment": frame["commitment"],
         "normalised_commitment": frame["normalised_commitment"], "steps": frame["decisions"]}), params)
+    metrics = introspection_metrics(outcome, behaviours, clusterer, summary, elbow, sep_b, sep_a, com_metrics,
+                                    control, params)
+    pure = summary[summary["share_win"] >= 0.95]
+    log.info("k = %d; k-NN outcome accuracy: behaviours %s, actions %s; %d strategies with ≥ 95 %% wins",
+             clusterer.n_clusters_, sep_b["knn_accuracy"], sep_a["knn_accuracy"], len(pure))
+    return Introspection(clusterer, strategies, summary, elbow, desc, com, metrics, timings)
+
+
+def introspection_metrics(outcome: np.ndarray, behaviours: Behaviours, clusterer, summary: pd.DataFrame,
+                          elbow: pd.DataFrame, sep_b: dict, sep_a: dict, com_metrics: dict, control: dict | None,
+                          params: ClusterPursuitParams) -> dict:
+    """metrics/cluster_pursuit.json's introspection part: outcomes, behaviours, separability (with the
+    inputs control when given), k, the strategies and commitment."""
     pure = summary[summary["share_win"] >= 0.95]
     metrics = {
-        "games": int(len(games)),
+        "games": int(len(outcome)),
         "outcomes": {o: int((outcome == o).sum()) for o in OUTCOMES},
         "behaviour": {"method": params.behaviours.method, "length": behaviours.length,
                       "channels": behaviours.channels, "dims": int(behaviours.X.shape[1])},
@@ -253,6 +266,4 @@ def introspect(behaviours: Behaviours, actions: Behaviours, games: pd.DataFrame,
             None if sep_b["knn_accuracy"] is None or sep_i["knn_accuracy"] is None
             else sep_b["knn_accuracy"] - sep_i["knn_accuracy"])
         metrics["inputs_vs_behaviours"] = control
-    log.info("k = %d; k-NN outcome accuracy: behaviours %s, actions %s; %d strategies with ≥ 95 %% wins",
-             clusterer.n_clusters_, sep_b["knn_accuracy"], sep_a["knn_accuracy"], len(pure))
-    return Introspection(clusterer, strategies, summary, elbow, desc, com, metrics, timings)
+    return metrics

@@ -17,10 +17,12 @@ import time
 import pyarrow as pa
 
 from stages import artifacts
-from stages.cluster import core, pursuit_figures, pursuit_io
+from stages.cluster import core
+from stages.cluster.pursuit import figures as pursuit_figures
+from stages.cluster.pursuit import io as pursuit_io
 from stages.cluster.core import gallery_picks
-from stages.cluster.pursuit_analysis import introspect
-from stages.cluster.pursuit_io import load_recordings
+from stages.cluster.pursuit.analysis import introspect
+from stages.cluster.pursuit.io import load_recordings
 from stages.params import ClusterPursuitParams, GameParams, TrainPursuitParams, load_params, to_dict
 from stages.schemas import COMMITMENT_SCHEMA, STRATEGIES_SCHEMA
 

@@ -1,0 +1,785 @@
+"""The results pages, written from the committed metrics and plots files, so no figure can drift.
+
+Reads the templates docs/results/templates/<page>.md and the committed metrics/*.json and
+plots/**/*.csv; writes docs/results/<page>.md and the README's headline table (between
+``<!-- report:headline -->`` and ``<!-- /report -->``). A template is prose with two markers:
+
+* ``{{table:NAME}}``: the Markdown table ``TABLES[NAME]`` builds (one function per table below);
+* ``{{value:FILE/key/key|FORMAT}}``: one value of metrics/FILE.json, formatted by ``FORMAT``
+  (a name in ``FORMATS`` or a Python format spec; a list is joined by commas).
+
+A missing file or key is an error naming both; the only sections allowed to be absent are the
+ones marked optional here, which the committed files before issue 23's rerun do not have yet
+(``captures_over_seeds``, metrics/train_pursuit_residual.json, each variant's ``seeds``): they
+render as "—".
+
+    python -m scripts.report           # write the pages and the README's headline table
+    python -m scripts.report --check   # write nothing; exit 1 naming each file that differs
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+from collections.abc import Callable, Iterator, Mapping
+from pathlib import Path
+
+import pandas as pd
+
+ROOT = Path(__file__).resolve().parents[1]
+TEMPLATES = Path("docs/results/templates")
+PAGES = Path("docs/results")
+README = Path("README.md")
+HEADLINE = re.compile(r"(<!-- report:headline -->\n)(.*?)(<!-- /report -->)", re.S)
+MARKER = re.compile(r"\{\{(table|value):([^}|]+)(?:\|([^}]+))?\}\}")
+DASH = "—"
+
+
+class ReportError(KeyError):
+    """A metrics or plots file, or a key in one, that the report needs and cannot find."""
+
+    def __str__(self) -> str:
+        return str(self.args[0])
+
+
+class Node(Mapping):
+    """A metrics dict that says which file and key path it is when a key is missing."""
+
+    def __init__(self, data: dict, file: str, path: tuple = ()):
+        self.data, self.file, self.path = data, file, path
+
+    def __getitem__(self, key):
+        if key not in self.data:
+            where = "/".join(map(str, self.path + (key,)))
+            raise ReportError(f"{self.file}: no key {where!r} (rerun the stage that writes it, then "
+                              "python -m scripts.report)")
+        value = self.data[key]
+        return Node(value, self.file, self.path + (key,)) if isinstance(value, dict) else value
+
+    def __iter__(self) -> Iterator:
+        return iter(self.data)
+
+    def __len__(self) -> int:
+        return len(self.data)
+
+
+class Sources:
+    """The committed metrics and plots files under ``root``, read once each."""
+
+    def __init__(self, root: Path = ROOT):
+        self.root, self._cache = Path(root), {}
+
+    def _path(self, rel: str) -> Path:
+        path = self.root / rel
+        if not path.is_file():
+            raise ReportError(f"{rel}: missing (rerun the stage that writes it, or `dvc pull`)")
+        return path
+
+    def metrics(self, stem: str, optional: bool = False) -> Node | None:
+        rel = f"metrics/{stem}.json"
+        if rel not in self._cache:
+            if optional and not (self.root / rel).is_file():
+                return None
+            self._cache[rel] = Node(json.loads(self._path(rel).read_text()), rel)
+        return self._cache[rel]
+
+    def csv(self, rel: str, columns: tuple = ()) -> pd.DataFrame:
+        if rel not in self._cache:
+            self._cache[rel] = pd.read_csv(self._path(rel))
+        table = self._cache[rel]
+        missing = [c for c in columns if c not in table.columns]
+        if missing:
+            raise ReportError(f"{rel}: no column {missing[0]!r}")
+        return table
+
+
+# ---- formats ----------------------------------------------------------------------------------
+
+def f2(x) -> str:
+    return DASH if x is None else f"{x:.2f}"
+
+
+def f3(x) -> str:
+    return DASH if x is None else f"{x:.3f}"
+
+
+def n(x) -> str:
+    return DASH if x is None else f"{int(x):,}"
+
+
+def pct(x, digits: int = 1) -> str:
+    return DASH if x is None else f"{100 * x:.{digits}f} %"
+
+
+def pval(x) -> str:
+    """A p-value: 0.0 is an underflow below double precision, not zero."""
+    if x is None:
+        return DASH
+    return "< 1e-300" if x == 0 else (f"{x:.2f}" if x >= 0.01 else f"{x:.1e}")
+
+
+def ci(d: Mapping, fmt: Callable = lambda v: f"{v:+.3f}") -> str:
+    """A mean with its interval, or "—"."""
+    return DASH if "mean" not in d else f"{fmt(d['mean'])} [{fmt(d['ci_low'])}, {fmt(d['ci_high'])}]"
+
+
+FORMATS = {"f2": f2, "f3": f3, "n": n, "pct": pct, "pct0": lambda x: pct(x, 0), "p": pval,
+           "x": lambda x: f"{x:.2f}×", "s": str}
+
+
+def fmt_value(value, spec: str | None) -> str:
+    if isinstance(value, list):
+        return ", ".join(fmt_value(v, spec) for v in value)
+    if spec is None:
+        return str(value)
+    return FORMATS[spec](value) if spec in FORMATS else format(value, spec)
+
+
+def md(head: list[str], rows: list[list]) -> str:
+    """A Markdown table."""
+    out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    out += ["| " + " | ".join(str(c).replace("|", "\\|") for c in row) + " |" for row in rows]
+    return "\n".join(out)
+
+
+TABLES: dict[str, Callable[[Sources], str]] = {}
+
+
+def table(name: str):
+    def register(fn):
+        TABLES[name] = fn
+        return fn
+    return register
+
+
+# ---- headline (README) --------------------------------------------------------------------------
+
+@table("headline")
+def headline(src: Sources) -> str:
+    rec, pp = src.metrics("record_pursuit"), src.metrics("predict_pursuit")
+    enc, pred = src.metrics("encode_obstacles"), src.metrics("predict_obstacles")
+    obs = src.metrics("record_obstacles")
+    saved = pp["supervisor"]["energy_saved_at_max_lost"]["abort rule (raw prefix)"]
+    fam = enc["familiarity"]["test_vs_holdout"]
+    best = max((s for s in BASELINES if s in fam), key=lambda s: fam[s]["auroc"])
+    perf, tr = pred["performance"]["test"], pred["triage"]
+    rows = [
+        ["pursuit: DDPG (full) test captures, share of the capturable bound",
+         f"{n(rec['captures']['ddpg_full'])} ({pct(rec['share_of_bound']['ddpg_full'])})",
+         f"intercept guidance {n(rec['captures']['intercept'])} ({pct(rec['share_of_bound']['intercept'])})",
+         "[pursuit](docs/results/pursuit.md)"],
+        ["pursuit: P(capture) before the game, AUROC (trees on the conditions)",
+         f3(pp["pre_game"]["gbm on conditions"]["auroc"]),
+         f"historical binned rate {f3(pp['pre_game']['binned rate (conditions)']['auroc'])}",
+         "[pursuit competency](docs/results/pursuit_competency.md)"],
+        ["pursuit: distance saved by the abort rule, ≤ "
+         f"{pct(pp['supervisor']['max_captures_lost'], 0)} of captures lost",
+         pct(saved["distance_saved_share"]),
+         f"oracle (capturable bound) {pct(pp['supervisor']['oracles']['oracle: capturable bound']['distance_saved_share'])}",
+         "[pursuit competency](docs/results/pursuit_competency.md)"],
+        ["obstacles: classifier accuracy, held-out train world / test world",
+         f"{pct(obs['accuracy_by_split']['val'])} / {pct(obs['accuracy_by_split']['test'])}", DASH,
+         "[obstacle world](docs/results/obstacle_world_and_encoder.md)"],
+        ["obstacles: familiarity AUROC, test world vs holdout",
+         f3(fam["familiarity"]["auroc"]), f"{best.replace('_', ' ')} {f3(fam[best]['auroc'])}",
+         "[obstacle world](docs/results/obstacle_world_and_encoder.md)"],
+        ["obstacles: failure prediction AUROC on the test world (competency)",
+         f3(perf["competency"]["auroc"]), f"MSP {f3(perf['msp']['auroc'])}",
+         "[predictors](docs/results/predictors_and_analyzer.md)"],
+        ["obstacles: analyzer, accuracy on passed frames (in-distribution passed)",
+         f"{pct(tr['competency']['passed_accuracy'])} ({pct(tr['competency']['in_distribution_passed_share'])})",
+         f"MSP at equal coverage {pct(tr['msp_equal_coverage']['passed_accuracy'])}",
+         "[predictors](docs/results/predictors_and_analyzer.md)"],
+    ]
+    return md(["result", "value", "compared with", "page"], rows)
+
+
+# ---- pursuit.md ---------------------------------------------------------------------------------
+
+POLICY_LABELS = {
+    "bearing": "bearing-following, initial speed kept (the seed's Table 9)",
+    "bearing_full_speed": "bearing-following at full speed",
+    "pn": "proportional navigation",
+    "intercept": "predicted-intercept-point guidance",
+    "ddpg_full": "DDPG, full observation",
+    "ddpg_no_covariance": "DDPG, no covariance (the same state without the covariance entries)",
+    "ddpg_no_uncertainty": "DDPG, no uncertainty (the text's positions only)",
+    "ddpg_residual": "DDPG residual (intercept law + learned correction)",
+}
+def ordered(policies) -> list[str]:
+    """The labelled policies first, in the labels' order, then any new one by name."""
+    return [p for p in POLICY_LABELS if p in policies] + sorted(p for p in policies if p not in POLICY_LABELS)
+
+
+def by_bin(items) -> list:
+    """Bins like "0-200" by their lower edge; other keys (angle classes) as they come."""
+    return sorted(items, key=lambda kv: float(kv[0].split("-")[0]) if kv[0][0].isdigit() else 0.0)
+
+
+VARIANTS = ("full", "no_covariance", "no_uncertainty")      # required: committed before issue 23
+OPTIONAL_VARIANTS = ("residual",)                             # metrics/train_pursuit_residual.json: after its rerun
+
+
+@table("pursuit_policies")
+def pursuit_policies(src: Sources) -> str:
+    rec = src.metrics("record_pursuit")
+    rows = [[POLICY_LABELS.get(p, p), n(rec["captures"][p]), pct(rec["capture_rate"][p]),
+             pct(rec["share_of_bound"][p]), n(rec["wins_outside_bound"][p])] for p in ordered(rec["captures"])]
+    return md(["policy", "captures", "capture rate", "share of bound", "wins outside the bound"], rows)
+
+
+@table("pursuit_measured_range")
+def pursuit_measured_range(src: Sources) -> str:
+    rec = src.metrics("record_pursuit")
+    old = rec["captures_with_measured_range_covariance"]
+    return md(["law", "captures, consistent filter", "captures, R at the measured range"],
+              [[POLICY_LABELS.get(p, p), n(rec["captures"][p]), n(old[p])] for p in ordered(old)])
+
+
+@table("pursuit_training")
+def pursuit_training(src: Sources) -> str:
+    rows = []
+    for variant in VARIANTS + OPTIONAL_VARIANTS:
+        m = src.metrics(f"train_pursuit_{variant}", optional=variant in OPTIONAL_VARIANTS)
+        if m is None:
+            rows.append([variant] + [DASH] * 5)
+            continue
+        seeds = m.get("seeds")
+        per_seed = DASH if seeds is None else ", ".join(
+            f"{s}: {f3(r)}" for s, r in seeds["select_capture_rate"].items())
+        mean = DASH if seeds is None else f3(seeds["select_capture_rate_mean"])
+        rows.append([variant, n(m["steps"]), f"{f3(m['best_val_capture_rate'])} ({n(m['best_step'])})",
+                     f3(m["final_val_capture_rate"]), f3(m["select_capture_rate"]), f"{per_seed} (mean {mean})"])
+    return md(["variant", "steps", "best validation rate (step)", "final validation rate",
+               "selection rate, named seed", "selection rate per seed"], rows)
+
+
+def _paired_row(label: str, d: Mapping) -> list:
+    return [label, n(d["games"]), n(d["wins_a"]), n(d["wins_b"]), n(d["only_a"]), n(d["only_b"]),
+            pval(d["mcnemar_p"])]
+
+
+@table("pursuit_paired")
+def pursuit_paired(src: Sources) -> str:
+    rec = src.metrics("record_pursuit")
+    rows = [_paired_row("all: full vs no_uncertainty", rec["full_vs_no_uncertainty"]),
+            _paired_row("all: full vs no_covariance", rec["full_vs_no_covariance"])]
+    for condition, bins in rec["full_vs_no_covariance"]["by"].items():
+        for key, d in by_bin(bins.items()):
+            rows.append(_paired_row(f"{condition.replace('_', ' ')} {key}", d))
+    return md(["games (full vs no_covariance unless named)", "games", "wins a", "wins b", "only a",
+               "only b", "McNemar p"], rows)
+
+
+@table("pursuit_levers")
+def pursuit_levers(src: Sources) -> str:
+    t = src.csv("plots/train_pursuit/levers.csv", ("lever", "changes", "base", "variant", "select_capture_rate",
+                                                   "best_val_capture_rate", "best_step", "final_val_capture_rate",
+                                                   "law_select_capture_rate"))
+    rounds = list(dict.fromkeys(t["base"]))
+    legend = "\n".join(f"* **{b.split(':')[0]}**:{b.partition(':')[2]}" for b in rounds)
+    rows = [[r["base"].split(":")[0], r["lever"], r["variant"], f"`{r['changes']}`", f3(r["select_capture_rate"]),
+             f"{f3(r['best_val_capture_rate'])} ({n(r['best_step'])})", f3(r["final_val_capture_rate"]),
+             DASH if pd.isna(r["law_select_capture_rate"]) else f3(r["law_select_capture_rate"])]
+            for _, r in t.iterrows()]
+    return legend + "\n\n" + md(["round", "lever", "variant", "changes", "selection rate",
+                                  "best validation (step)", "final validation", "the law's selection rate"], rows)
+
+
+@table("pursuit_tracker")
+def pursuit_tracker(src: Sources) -> str:
+    tc = src.metrics("record_pursuit")["tracker_consistency"]
+    rows = []
+    for mode, d in tc.items():
+        for step, s in sorted(d["steps"].items(), key=lambda kv: int(kv[0])):
+            rows.append([mode, f"{step} s", n(s["games"]), f"{s['mean_nees']:.3f}",
+                         f"[{s['band_low']:.3f}, {s['band_high']:.3f}]", "yes" if s["inside"] else "**no**"])
+        rows.append([mode, "all steps", DASH, f"{d['mean_nees']:.3f}", DASH, DASH])
+    return md(["pursuer", "at", "games", "mean NEES", "95 % band", "inside"], rows)
+
+
+@table("pursuit_seeds")
+def pursuit_seeds(src: Sources) -> str:
+    rec = src.metrics("record_pursuit")
+    over = rec.get("captures_over_seeds")                     # optional: absent before issue 23's rerun
+    if over is None:
+        return md(["variant", "captures per seed", "mean [95 % interval]", "seeds above each law"],
+                  [[DASH, DASH, DASH, DASH]])
+    rows = [[v, ", ".join(f"{s}: {n(c)}" for s, c in d["per_seed"].items()), ci(d, lambda x: f"{x:,.1f}"),
+             ", ".join(f"{b} {k}" for b, k in d["seeds_above"].items()) or DASH] for v, d in over.items()]
+    out = md(["variant", "captures per seed", "mean [95 % interval]", "seeds above each law"], rows)
+    diffs = rec.get("captures_over_seeds_differences", {})
+    drows = [[k.replace("_minus_", " − "), ci(d, lambda x: f"{x:+,.1f}"), pct(d["share_of_draws_above_0"])]
+             for k, d in diffs.items()]
+    return out + "\n\n" + md(["paired difference", "captures [95 % interval]", "draws above 0"],
+                             drows or [[DASH, DASH, DASH]])
+
+
+# ---- introspection.md ---------------------------------------------------------------------------
+
+@table("cluster_pursuit_strategies")
+def cluster_pursuit_strategies(src: Sources) -> str:
+    s = src.metrics("cluster_pursuit")["strategies"]
+    rows = [[k, d["label"], n(d["games"]), pct(d["share_win"]), pct(d["share_max_dist_loss"]),
+             pct(d["share_timeout_loss"]), f"{d['mean_initial_distance']:.0f} m", f"{d['mean_target_speed']:.2f} m/s",
+             pct(d["behind_share"]), f"{d['median_commitment']:.0f}"] for k, d in s.items()]
+    return md(["strategy", "label", "games", "wins", "separation losses", "time-outs", "mean initial distance",
+               "mean target speed", "from behind", "median commitment"], rows)
+
+
+@table("separability")
+def separability(src: Sources) -> str:
+    s = src.metrics("cluster_pursuit")["separability"]
+    names = {"inputs": "inputs (the actor's own features)", "behaviours": "behaviours (activations)",
+             "actions": "actions"}
+    rows = [[names[k], f3(s[k]["knn_accuracy"]), f2(s[k]["silhouette"])] for k in names]
+    rows.append(["majority share", f3(s["behaviours"]["majority_share"]), ""])
+    return md(["embedding (2-D UMAP)", "k-NN outcome accuracy", "silhouette"], rows)
+
+
+@table("inputs_vs_behaviours")
+def inputs_vs_behaviours(src: Sources) -> str:
+    iv = src.metrics("cluster_pursuit")["inputs_vs_behaviours"]
+    lp, oc = iv["linear_probe"], iv["outcome_classifier"]
+    layers = ", ".join(f"{k} {f2(v)}" for k, v in lp["r2_by_layer"].items())
+    rows = [["ridge probe: activations from inputs, R² (by layer)", f"{f2(lp['r2'])} ({layers})",
+             f"{n(lp['folds'])} folds by game, {n(lp['items'])} games, {n(lp['rows'])} decisions"],
+            ["logistic outcome classifier on the inputs", f3(oc["accuracy_inputs"]), f"majority {f3(oc['majority_share'])}"],
+            ["… with the activations added", f3(oc["accuracy_inputs_and_activations"]),
+             f"gain {oc['gain']:+.3f} ± {oc['gain_fold_std']:.3f} over {n(oc['folds'])} folds"],
+            ["strategies on inputs vs on behaviours, ARI", f2(iv["strategy_ari_inputs_vs_behaviours"]), ""]]
+    return md(["control", "value", "detail"], rows)
+
+
+COMPARISONS = {"win_gt_max_dist_loss": "wins > separation losses", "win_gt_timeout_loss": "wins > time-outs"}
+
+
+def _mw(d: Mapping) -> list:
+    return [f"{n(d['n_a'])} / {n(d['n_b'])}", f2(d["prob_superiority"]), pval(d["p_value"])]
+
+
+@table("commitment_tests")
+def commitment_tests(src: Sources) -> str:
+    c = src.metrics("cluster_pursuit")["commitment"]
+    rows = []
+    for key, label in COMPARISONS.items():
+        rows.append([label, "commitment (Eq. 13)"] + _mw(c["mann_whitney"][key]))
+        rows.append([label, "length-normalised"] + _mw(c["length_normalised"]["mann_whitney"][key]))
+    return md(["comparison", "measure", "games", "prob. of superiority", "Mann–Whitney p"], rows)
+
+
+@table("commitment_strata")
+def commitment_strata(src: Sources) -> str:
+    lc = src.metrics("cluster_pursuit")["commitment"]["length_controlled"]
+    rows = []
+    for key, label in COMPARISONS.items():
+        raw, norm = lc["commitment"][key]["strata"], lc["normalised_commitment"][key]["strata"]
+        for stratum in sorted(raw, key=lambda s: int(s.split("-")[0])):
+            r, q = raw[stratum], norm[stratum]
+            rows.append([label, f"{stratum} steps", f"{n(r['n_a'])} / {n(r['n_b'])}", f2(r["prob_superiority"]),
+                         pval(r["p_value"]), f2(q["prob_superiority"]), pval(q["p_value"])])
+        reg, qreg = lc["commitment"][key]["regression_on_log_length"], lc["normalised_commitment"][key][
+            "regression_on_log_length"]
+        rows.append([label, "OLS on log length: group coefficient p", n(reg["n"]), DASH, pval(reg["p_group"]),
+                     DASH, pval(qreg["p_group"])])
+    return md(["comparison", "game length", "games", "prob. of superiority", "p", "normalised: prob. of sup.",
+               "normalised: p"], rows)
+
+
+# ---- obstacle_world_and_encoder.md --------------------------------------------------------------
+
+@table("obstacle_accuracy")
+def obstacle_accuracy(src: Sources) -> str:
+    r = src.metrics("record_obstacles")
+    names = {"fit": "fit (the classifier's training frames)", "val": "held-out train-world paths",
+             "test": "test world", "shift": "validation-shift world", "fault": "sensor-fault episodes"}
+    acc = r["accuracy_by_split"]
+    return md(["frames", "classifier accuracy"],
+              [[names.get(k, k), pct(acc[k])] for k in [*[k for k in names if k in acc], *[k for k in acc if k not in names]]])
+
+
+@table("obstacle_roles")
+def obstacle_roles(src: Sources) -> str:
+    roles = src.metrics("record_obstacles")["roles"]
+    order = ("fit", "calibrate", "holdout", "shift", "test", "fault_calibrate", "fault_holdout", "fault_test")
+    keys = [k for k in order if k in roles] + [k for k in roles if k not in order]
+    return md(["role", "paths", "frames"], [[f"`{k}`", n(roles[k]["paths"]), n(roles[k]["frames"])] for k in keys])
+
+
+@table("encoder_summary")
+def encoder_summary(src: Sources) -> str:
+    e = src.metrics("encode_obstacles")
+    rows = [["topics kept", n(e["topics"])], ["vocabulary (words)", n(e["vocabulary"])],
+            ["held-out perplexity (calibrate)", f"{e['held_out_perplexity']:.1f}"],
+            ["bank row per experience", f"{e['bytes_per_experience']:.0f} bytes"],
+            ["PNG frame over bank row", f"{e['compression_png_over_stored']:.0f}×"],
+            ["frame-to-frame KL over across-property KL", f2(e["stability"]["consecutive_over_across"])],
+            ["property from topics, accuracy (chance)",
+             f"{pct(e['property_from_topics']['accuracy'])} ({pct(e['property_from_topics']['chance'], 0)})"],
+            ["experiences in the memory bank", n(e["bank_experiences"])]]
+    return md(["encoder", "value"], rows)
+
+
+BASELINES = ("image_stats_probe", "msp", "energy", "max_logit", "react", "ash", "vim", "knn", "mahalanobis",
+             "parce", "similar_count", "neg_kth_kl")
+FRAME_TASKS = ("test_vs_holdout", "test_other_ground_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout",
+               "fault_black_vs_holdout", "fault_ground_vs_holdout", "fault_sky_vs_holdout", "fault_tilted_vs_holdout",
+               "fault_smeared_vs_holdout", "fault_vs_test")
+
+
+@table("familiarity_frames")
+def familiarity_frames(src: Sources) -> str:
+    """AUROC per task and score; bold: the best, ours if it beats every baseline."""
+    fam = src.metrics("encode_obstacles")["familiarity"]
+    scores = ("familiarity",) + BASELINES
+    rows = []
+    for t in FRAME_TASKS:
+        d = fam[t]
+        best = max(d[s]["auroc"] for s in BASELINES if s in d)
+        ours = d["familiarity"]["auroc"]
+        cells = []
+        for s in scores:
+            if s not in d:
+                cells.append(DASH)
+                continue
+            v = d[s]["auroc"]
+            bold = (s == "familiarity" and v > best) or (s != "familiarity" and v == best and ours <= best)
+            cells.append(f"**{f3(v)}**" if bold else f3(v))
+        rows.append([f"{t} ({n(d['familiarity']['n_in'])} / {n(d['familiarity']['n_out'])})"] + cells)
+    return md(["task (frames in / out)"] + [s.replace("_", " ") for s in scores], rows)
+
+
+@table("familiarity_paired")
+def familiarity_paired(src: Sources) -> str:
+    """Ours minus each baseline, AUROC, with the paired path-bootstrap 95 % interval."""
+    paired = src.metrics("encode_obstacles")["familiarity_paired"]
+    tasks = [t for t in ("test_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout") if t in paired]
+    names = [b for b in BASELINES if any(b in paired[t] for t in tasks)]
+    return md(["ours minus"] + tasks, [[b.replace("_", " ")] + [ci(paired[t].get(b, {})) for t in tasks]
+                                       for b in names])
+
+
+@table("familiarity_properties")
+def familiarity_properties(src: Sources) -> str:
+    fam = src.metrics("encode_obstacles")["familiarity"]
+    rows = []
+    for t in sorted(k for k in fam if k.startswith("test_") and "_vs_holdout_" in k):
+        d = fam[t]
+        others = {s: d[s]["auroc"] for s in BASELINES if s in d and s != "image_stats_probe"}
+        best = max(others, key=others.get)
+        rows.append([t.split("_vs_")[0][5:], f3(d["familiarity"]["auroc"]), f3(d["image_stats_probe"]["auroc"]),
+                     f"{f3(others[best])} ({best})"])
+    return md(["test-world property", "familiarity", "image-statistics probe", "best other baseline"], rows)
+
+
+@table("familiarity_window")
+def familiarity_window(src: Sources) -> str:
+    win = src.metrics("encode_obstacles")["familiarity_window"]
+    tasks = ("test_vs_holdout", "test_other_ground_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout")
+    rows = [[key[1:]] + [f"{f3(win[key][t]['mean'])} / {f3(win[key][t]['ks'])}" if t in win[key] else DASH
+                         for t in tasks]
+            for key in sorted((k for k in win if re.fullmatch(r"n\d+", k)), key=lambda k: int(k[1:]))]
+    out = md(["first N frames of a path"] + [f"{t} (mean / KS)" for t in tasks], rows)
+    det = win["detection"]
+    drows = [[name, n(d["paths"]), n(d["median_frames_to_detection"]), pct(d["detected_share"]),
+              pct(d["false_alarm_share_check"])]
+             for name in ("test", "test_other_ground", "test_own_ground", "fault_holdout") if name in det
+             for d in [det[name]]]
+    return (out + f"\n\nDetection by a running mean over the window, threshold at {pct(det['false_alarm'], 0)} of "
+            "calibrate paths ever alarming:\n\n"
+            + md(["paths of", "paths", "median frames to detection", "detected", "holdout paths that alarm"], drows))
+
+
+@table("familiarity_ablation")
+def familiarity_ablation(src: Sources) -> str:
+    t = src.csv("plots/encode_obstacles/novelty_ablation.csv", ("variant", "channels"))
+    cols = [c for c in t.columns if c.endswith("_vs_calibrate") or c.endswith("_vs_holdout")]
+    return md(["variant", "channels"] + cols, [[r["variant"], r["channels"]] + [f3(r[c]) for c in cols]
+                                               for _, r in t.iterrows()])
+
+
+@table("sparse_floor")
+def sparse_floor(src: Sources) -> str:
+    t = src.csv("plots/benchmarks/sparse_floor_cost.csv", ("sparse_floor",))
+    cols = [c for c in t.columns if c != "sparse_floor"]
+    return md(["sparse_floor"] + cols, [[f"{r['sparse_floor']:g}"] + [f3(r[c]) for c in cols] for _, r in t.iterrows()])
+
+
+@table("similarity_scale")
+def similarity_scale(src: Sources) -> str:
+    t = src.csv("plots/benchmarks/similarity_scale.csv", ("size", "method", "queries", "ms_mean", "speedup_vs_dense"))
+    t = t[t["method"] != "answers_all_frames"]
+    rows = [[n(r["size"]), r["method"], n(r["queries"]), f2(r["ms_mean"]), f"{r['speedup_vs_dense']:.2f}×",
+             DASH if pd.isna(r.get("recall_at_50")) else f2(r["recall_at_50"])] for _, r in t.iterrows()]
+    return md(["stored", "search", "queries", "ms per query (mean)", "speed-up over dense", "recall@50"], rows)
+
+
+# Targets are the issues' stated goals (constants, not results); the measured side is read.
+FAMILIARITY_TARGETS = (("test world vs holdout, per frame", ("familiarity", "test_vs_holdout"), 0.90),
+                       ("train-world faults vs holdout, per frame", ("familiarity", "fault_vs_holdout"), 0.99),
+                       ("test world vs holdout, first 10 frames (mean)", ("familiarity_window", "n10"), 0.99))
+
+
+@table("familiarity_targets")
+def familiarity_targets(src: Sources) -> str:
+    e = src.metrics("encode_obstacles")
+    rows = []
+    for label, (section, key), target in FAMILIARITY_TARGETS:
+        v = e[section][key]["familiarity"]["auroc"] if section == "familiarity" else e[section][key][
+            "test_vs_holdout"]["mean"]
+        rows.append([label, f3(v), f"≥ {target:.2f}", "met" if v >= target else "missed"])
+    return md(["AUROC", "measured", "target", ""], rows)
+
+
+# ---- predictors_and_analyzer.md -----------------------------------------------------------------
+
+@table("cluster_obstacles_strategies")
+def cluster_obstacles_strategies(src: Sources) -> str:
+    s = src.metrics("cluster_obstacles")["strategies"]
+    return md(["strategy", "label", "fit frames", "fit accuracy", "held-out accuracy", "test-world share"],
+              [[k, d["label"], n(d["fit_frames"]), pct(d["fit_accuracy"]), pct(d["val_accuracy"]),
+                pct(d["test_share"])] for k, d in s.items()])
+
+
+@table("strategy_predictor")
+def strategy_predictor(src: Sources) -> str:
+    st = src.metrics("predict_obstacles")["strategy"]
+    cand = [[k, pct(st["calibrate_accuracy"][k]), pct(v)] for k, v in st["holdout_accuracy_by_candidate"].items()]
+    out = md(["candidate (features.model)", "calibrate accuracy", "holdout accuracy"], cand)
+    sets = [[name, n(st[name]["frames"]), pct(st[name]["accuracy"]), pct(st[name]["majority_share"]),
+             pct(st[name]["merged_accuracy"]),
+             pct(st["p_blocked_only_accuracy"][name]) if name in st["p_blocked_only_accuracy"] else DASH]
+            for name in ("holdout", "test", "fault")]
+    return out + "\n\n" + md(["frames", "n", "accuracy (chosen)", "majority share",
+                              f"merged into {n(st['merge_groups'])} groups", "p(blocked) alone"], sets)
+
+
+@table("strategy_sensitivity")
+def strategy_sensitivity(src: Sources) -> str:
+    t = src.csv("plots/predict_obstacles/strategy_sensitivity_k.csv", ("k", "holdout_accuracy", "majority_share"))
+    return md(["k", "holdout accuracy", "majority share"],
+              [[n(r["k"]), pct(r["holdout_accuracy"]), pct(r["majority_share"])] for _, r in t.iterrows()])
+
+
+FAILURE_SCORES = ("competency", "competency_text", "competency_similarity", "competency_topics_only", "msp",
+                  "confidnet", "trust_score", "knn_familiarity", "familiarity")
+
+
+@table("failure")
+def failure(src: Sources) -> str:
+    """Failure prediction per score: AUROC / AURC / AUGRC on the raw score, ECE on the calibrated one."""
+    perf = src.metrics("predict_obstacles")["performance"]
+    sets = ("holdout", "test")
+    head = [f"{s} ({n(perf[s]['_frames']['n'])}, {n(perf[s]['_frames']['errors'])} errors)" for s in sets]
+    rows = []
+    for name in FAILURE_SCORES:
+        cells = []
+        for s in sets:
+            d = perf[s][name]
+            cells.append(f"{f3(d['auroc'])} / {f3(d['aurc'])} / {f3(d['augrc'])} / {f3(d.get('ece'))}")
+        rows.append([name.replace("_", " ")] + cells)
+    out = md(["score"] + head, rows)
+    diffs = [[other.replace("_", " ")] + [ci(perf[s][f"competency_minus_{other}"]) for s in sets]
+             + [ci(perf[s][f"competency_minus_{other}_aurc"]) for s in sets]
+             for other in ("msp", "competency_text", "confidnet")]
+    return out + "\n\n" + md(["competency minus"] + [f"{s} AUROC" for s in sets] + [f"{s} AURC" for s in sets], diffs)
+
+
+@table("performance_choice")
+def performance_choice(src: Sources) -> str:
+    perf = src.metrics("predict_obstacles")["performance"]
+    chosen = f"{perf['source']}.{perf['features']}.{perf['model']}"
+    rows = []
+    for key, auroc in sorted(perf["choose_auroc"].items(), key=lambda kv: -kv[1]):
+        source, features, model = key.split(".")
+        rows.append([source, features, model, f"**{f3(auroc)}**" if key == chosen else f3(auroc)])
+    return md(["frames learned from", "features", "model", f"AUROC on {' + '.join(perf['choose_roles'])}"], rows)
+
+
+@table("calibration")
+def calibration(src: Sources) -> str:
+    perf = src.metrics("predict_obstacles")["performance"]
+    rows = [[s, f3(perf[s]["competency"]["ece_calibrate_only_map"]), f3(perf[s]["competency"]["ece"])]
+            for s in ("holdout", "test")]
+    return md(["frames", "ECE, map fitted on calibrate alone", f"ECE, map fitted on {' + '.join(perf['calibration_roles'])}"],
+              rows)
+
+
+@table("conditions")
+def conditions(src: Sources) -> str:
+    c = src.metrics("predict_obstacles")["conditions"]
+    rows = [[name, ", ".join(c[key]["top_shap"]), ", ".join(c[key]["top_gini"]),
+             f"{n(c[key]['top_overlap'])} of {n(c[key]['top'])}", f2(c[key]["spearman"])]
+            for name, key in (("performance", "gini_performance"), ("strategy", "gini_strategy"))]
+    return md(["predictor", "top mean abs. SHAP", "top Gini (random forest)", "overlap", "Spearman, all features"], rows)
+
+
+@table("triage")
+def triage(src: Sources) -> str:
+    tr = src.metrics("predict_obstacles")["triage"]
+    rows = []
+    for name, side in (("competency analyzer", tr["competency"]), ("MSP threshold, same number passed",
+                                                                  tr["msp_equal_coverage"])):
+        ours = name.startswith("competency")
+        rows.append([name, n(tr["flagged_unfamiliar"]) if ours else DASH, n(tr["flagged_low_expected"]) if ours else DASH,
+                     n(side["passed"]), pct(side["passed_accuracy"]), pct(side["errors_caught_share"]),
+                     pct(side["in_distribution_passed_share"])])
+    return md(["", "flagged unfamiliar", "flagged low expected", "passed", "accuracy on passed", "errors caught",
+               "in-distribution passed"], rows)
+
+
+@table("analyzer_passed")
+def analyzer_passed(src: Sources) -> str:
+    an = src.metrics("predict_obstacles")["analyzer"]
+    return md(["role", "passed", "accuracy on passed", "override recommended"],
+              [[role, pct(d["share"]), pct(d.get("accuracy")), pct(an["override_share"][role])]
+               for role, d in an["passed"].items()])
+
+
+ANALYZER_COVERAGE_TARGET = 0.70      # the issue's goal for in-distribution frames passed (not a result)
+
+
+@table("analyzer_targets")
+def analyzer_targets(src: Sources) -> str:
+    pred = src.metrics("predict_obstacles")
+    tr, ltt = pred["triage"]["competency"], pred["analyzer"]["learn_then_test"]
+    acc, cov = tr["passed_accuracy"], tr["in_distribution_passed_share"]
+    rows = [["accuracy on passed frames", pct(acc), f"≥ {pct(ltt['target_passed_accuracy'], 0)}",
+             "met" if acc >= ltt["target_passed_accuracy"] else "missed"],
+            ["in-distribution frames passed", pct(cov), f"≥ {pct(ANALYZER_COVERAGE_TARGET, 0)}",
+             "met" if cov >= ANALYZER_COVERAGE_TARGET else "missed"]]
+    return md(["analyzer (triage scenario)", "measured", "target", ""], rows)
+
+
+# ---- pursuit_competency.md ----------------------------------------------------------------------
+
+@table("pre_game")
+def pre_game(src: Sources) -> str:
+    pg = src.metrics("predict_pursuit")["pre_game"]
+    return md(["predictor", "AUROC", "Brier", "ECE"],
+              [[k, f3(d["auroc"]), f3(d["brier"]), DASH if "bound" in k else f3(d["ece"])] for k, d in pg.items()])
+
+
+@table("in_game")
+def in_game(src: Sources) -> str:
+    ig = src.metrics("predict_pursuit")["in_game"]
+    rows = [[f"{t} s", n(d["live_test_games"]), f3(d["raw_prefix"]["auroc"]), f3(d["topics"]["auroc"]),
+             f"{f2(d['strategy_accuracy'])} ({f2(d['strategy_majority_share'])})", f2(d["in_situ_commitment_auroc"])]
+            for t, d in sorted(ig.items(), key=lambda kv: int(kv[0]))]
+    return md(["t", "games still running", "AUROC, trees on the raw prefix", "AUROC, trees on the prefix's topics",
+               "strategy accuracy (majority)", "in-situ commitment AUROC"], rows)
+
+
+@table("supervisor")
+def supervisor(src: Sources) -> str:
+    sv = src.metrics("predict_pursuit")["supervisor"]
+    base = src.metrics("predict_pursuit")["test_captures"]
+    rows = [["always pursue", n(base), pct(0), pct(0), DASH]]
+    for name, d in list(sv["energy_saved_at_max_lost"].items()) + list(sv["oracles"].items()):
+        rows.append([name, n(d["captures"]), pct(d["captures_lost_share"]), pct(d["distance_saved_share"]),
+                     f"{d['threshold']:g}" if "threshold" in d else DASH])
+    return md(["rule", "captures", "captures lost", "distance saved", "θ"], rows)
+
+
+@table("supervisor_theta_1")
+def supervisor_theta_1(src: Sources) -> str:
+    rows = []
+    for rule in ("decide", "supervisor", "abort"):
+        t = src.csv(f"plots/predict_pursuit/tradeoff_{rule}.csv", ("threshold", "captures", "distance_saved_share"))
+        top = t.loc[t["threshold"].idxmax()]
+        rows.append([rule, f2(top["threshold"]), n(top["captures"]), pct(top["distance_saved_share"])])
+    return md(["rule", "θ", "captures kept", "distance saved"], rows)
+
+
+PURSUIT_TARGETS = (("P(capture) before the game, AUROC", 0.90), ("P(capture) at 30 s in the game, AUROC", 0.90),
+                   ("distance saved at the captures-lost limit", 0.30))     # the issue's goals, not results
+
+
+@table("pursuit_targets")
+def pursuit_targets(src: Sources) -> str:
+    pp = src.metrics("predict_pursuit")
+    saved = pp["supervisor"]["energy_saved_at_max_lost"]
+    measured = (max(d["auroc"] for k, d in pp["pre_game"].items() if "bound" not in k),
+                pp["in_game"]["30"]["raw_prefix"]["auroc"], max(d["distance_saved_share"] for d in saved.values()))
+    show = (f3, f3, pct)
+    rows = [[label, fmt(v), f"≥ {fmt(target)}", "met" if v >= target else "missed"]
+            for (label, target), v, fmt in zip(PURSUIT_TARGETS, measured, show)]
+    return md(["goal (best predictor or rule)", "measured", "target", ""], rows)
+
+
+# ---- rendering ----------------------------------------------------------------------------------
+
+def value(src: Sources, ref: str, spec: str | None):
+    stem, *keys = ref.split("/")
+    node = src.metrics(stem)
+    for key in keys:
+        node = node[key]
+    return fmt_value(node.data if isinstance(node, Node) else node, spec)
+
+
+def render(template: str, src: Sources, name: str) -> str:
+    """A template with its markers replaced; an unknown marker is an error naming the template."""
+    def fill(m: re.Match) -> str:
+        kind, ref, spec = m.group(1), m.group(2).strip(), m.group(3)
+        if kind == "table":
+            if ref not in TABLES:
+                raise ReportError(f"{name}: unknown table {ref!r} (known: {', '.join(sorted(TABLES))})")
+            return TABLES[ref](src)
+        if spec is not None and spec not in FORMATS and not re.fullmatch(r"[,+]?\.?\d*[fegd%]?", spec):
+            raise ReportError(f"{name}: unknown format {spec!r} in {m.group(0)}")
+        return value(src, ref, spec)
+    out = MARKER.sub(fill, template)
+    if "{{" in out:
+        raise ReportError(f"{name}: a marker that is not {{{{table:…}}}} or {{{{value:…}}}}: "
+                          f"{out[out.index('{{'):][:60]!r}")
+    return out
+
+
+def build(root: Path = ROOT) -> dict[Path, str]:
+    """Every generated file, by path relative to ``root``, as the generator would write it."""
+    root, src = Path(root), Sources(root)
+    out = {}
+    for template in sorted((root / TEMPLATES).glob("*.md")):
+        rel = TEMPLATES / template.name
+        head = (f"<!-- Written by `python -m scripts.report` from {rel.as_posix()} and the committed metrics/ and "
+                "plots/ files: edit the template, not this page. -->\n\n")
+        out[PAGES / template.name] = head + render(template.read_text(), src, rel.as_posix())
+    readme = (root / README).read_text()
+    if not HEADLINE.search(readme):
+        raise ReportError(f"{README}: no <!-- report:headline --> … <!-- /report --> block")
+    table_md = TABLES["headline"](src)
+    out[README] = HEADLINE.sub(lambda m: m.group(1) + table_md + "\n" + m.group(3), readme)
+    return out
+
+
+def stale(root: Path = ROOT) -> list[Path]:
+    """The generated files whose committed text differs from what the generator writes now."""
+    root = Path(root)
+    return [rel for rel, text in build(root).items()
+            if not (root / rel).is_file() or (root / rel).read_text() != text]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--check", action="store_true", help="write nothing; exit 1 naming each stale file")
+    ap.add_argument("--root", type=Path, default=ROOT, help="the checkout (default: this one)")
+    args = ap.parse_args()
+    try:
+        if args.check:
+            bad = stale(args.root)
+            for rel in bad:
+                print(f"{rel}: differs from `python -m scripts.report`'s output", file=sys.stderr)
+            sys.exit(1 if bad else 0)
+        for rel, text in build(args.root).items():
+            path = args.root / rel
+            path.parent.mkdir(parents=True, exist_ok=True)
+            if not path.is_file() or path.read_text() != text:
+                path.write_text(text)
+                print(f"wrote {rel}")
+    except ReportError as exc:
+        sys.exit(f"report: {exc}")
+
+
+if __name__ == "__main__":
+    main()
