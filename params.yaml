@@ -144,7 +144,11 @@ train:
       init_scale: 0.0
       keep_law: true
       critic_burn_in: 0
-    total_timesteps: 120000
+    # 60k, half the earlier budget: with the curriculum (over 60k) and constant noise and learning
+    # rate, a training's first 60k steps do not depend on its length, and keep-best's validation
+    # peak came by 60k in every run on these defaults (levers.csv round 4 and the five seeds
+    # below, plots/train_pursuit/*/seeds.csv): the same models in half the time.
+    total_timesteps: 60000
     learning_starts: 10000
     warmup_policy: random
     buffer_size: 1000000
