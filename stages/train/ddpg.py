@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import json
 import logging
 import time
 import zipfile
@@ -191,9 +192,12 @@ class GuidedDDPG(TD3):
 
     def _excluded_save_params(self) -> list[str]:
         # Also the wall clock (start_time, and the episode times in the info buffers, which only
-        # feed SB3's training logger): a zip's bytes then change only when the model does.
+        # feed SB3's training logger), and TD3's lists of the BN buffers (aliases of the policy's,
+        # rebuilt on load; pickled, a tensor carries its address): a zip's bytes change only when
+        # the model does.
         return [*super()._excluded_save_params(), "warmup_policy", "residual_law",
-                "start_time", "ep_info_buffer", "ep_success_buffer"]
+                "start_time", "ep_info_buffer", "ep_success_buffer", "actor_batch_norm_stats",
+                "critic_batch_norm_stats", "actor_batch_norm_stats_target", "critic_batch_norm_stats_target"]
 
     def _sample_action(self, learning_starts: int, action_noise: Any = None, n_envs: int = 1):
         if self.warmup_policy is None or self.num_timesteps >= learning_starts:
@@ -494,12 +498,19 @@ def train_job(job: TrainJob, params: TrainPursuitParams, game: GameParams,
 
 
 def stable_zip(blob: bytes) -> bytes:
-    """The same zip with every member stamped 1980-01-01: SB3 stamps them with the save time, so two
-    trainings of the same model would differ in bytes (and in dvc.lock's hash) by the clock alone."""
+    """The same model zip, with the same bytes for the same model: every member stamped 1980-01-01
+    (SB3 stamps them with the save time), and of ``data`` each pickled value kept without the
+    readable reprs SB3 writes beside it (memory addresses; loading reads only ``:serialized:``)."""
     out = io.BytesIO()
     with zipfile.ZipFile(io.BytesIO(blob)) as src, zipfile.ZipFile(out, "w") as dst:
         for info in src.infolist():
             stamped = zipfile.ZipInfo(info.filename, date_time=(1980, 1, 1, 0, 0, 0))
             stamped.compress_type, stamped.external_attr = info.compress_type, info.external_attr
-            dst.writestr(stamped, src.read(info.filename))
+            member = src.read(info.filename)
+            if info.filename == "data":
+                doc = json.loads(member)
+                doc = {k: ({t: v[t] for t in (":type:", ":serialized:")} if isinstance(v, dict) and ":serialized:" in v
+                           else v) for k, v in doc.items()}
+                member = json.dumps(doc, indent=4).encode()
+            dst.writestr(stamped, member)
     return out.getvalue()
