@@ -32,6 +32,9 @@ from sklearn.utils.validation import check_array, check_is_fitted
 from stages.cluster.embedding import BehaviourEmbedding
 
 log = logging.getLogger(__name__)
+# tslearn warns at import (here, or when a saved clusterer is unpickled) that h5py is absent:
+# only its own model files need it.
+warnings.filterwarnings("ignore", message="h5py not installed", category=UserWarning)
 
 
 def weighted_outcome_entropy(labels, outcomes) -> float:
@@ -136,9 +139,7 @@ class StrategyClusterer(ClusterMixin, BaseEstimator):
         self.random_state = random_state
 
     def _kmeans(self, k: int):
-        with warnings.catch_warnings():      # tslearn warns that h5py is absent: only its model files need it
-            warnings.filterwarnings("ignore", message="h5py not installed", category=UserWarning)
-            from tslearn.clustering import TimeSeriesKMeans
+        from tslearn.clustering import TimeSeriesKMeans
 
         return TimeSeriesKMeans(n_clusters=k, metric="euclidean", n_init=self.n_init, max_iter=self.max_iter,
                                 random_state=self.random_state)
