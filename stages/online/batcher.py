@@ -3,8 +3,9 @@
 One frame at a time, a worker pays the classifier's forward pass, the encoder's set-up, the
 novelty models' and SHAP's per-call overhead once per frame; a batch of 16 pays them once per
 batch (``benchmarks.online``: about 2× the frames per second on one core). Requests that arrive while a
-batch runs, or within ``max_wait_s`` of the first waiting one, join the next batch of at most
-``max_batch``. ``max_batch`` = 1 is one frame at a time.
+batch runs join the next batch of at most ``max_batch``; under concurrent traffic (the last batch
+held more than one request) the next batch also waits up to ``max_wait_s`` for more. A lone client
+never waits: its request runs at once, as with ``max_batch`` = 1 (one frame at a time).
 
 An asyncio queue of our own rather than Ray Serve's ``@serve.batch``: the same policy (max batch
 size, max wait), but inside the uvicorn worker that already holds the loaded artifacts, with no
@@ -47,7 +48,8 @@ class Batcher:
         loop = asyncio.get_running_loop()
         while True:
             batch = [await self._queue.get()]
-            deadline = loop.time() + self.max_wait_s
+            concurrent = bool(self.batch_sizes) and self.batch_sizes[-1] > 1
+            deadline = loop.time() + (self.max_wait_s if concurrent else 0.0)
             while len(batch) < self.max_batch:
                 try:    # whatever is already queued joins at once; then wait out the rest of max_wait
                     batch.append(self._queue.get_nowait())

@@ -48,6 +48,16 @@ def test_a_lone_request_waits_at_most_max_wait():
     assert time.perf_counter() - tic < 5.0     # generous: it returns after max_wait, not after a full batch
 
 
+def test_a_lone_client_never_waits_for_company():
+    # max_wait of a minute: a request that waited for it would hit the 10 s timeout below
+    b = Batcher(lambda items: [x * 2 for x in items], max_batch=16, max_wait_s=60.0)
+
+    async def one_after_another():
+        return [await asyncio.wait_for(b.submit(i), timeout=10.0) for i in range(5)]
+    assert asyncio.run(one_after_another()) == [0, 2, 4, 6, 8]
+    assert b.batch_sizes == [1] * 5
+
+
 def test_a_failing_item_fails_only_its_caller():
     def fn(items):
         if "bad" in items:
