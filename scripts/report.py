@@ -515,6 +515,17 @@ def similarity_scale(src: Sources) -> str:
     return md(["stored", "search", "queries", "ms per query (mean)", "speed-up over dense", "recall@50"], rows)
 
 
+@table("online_throughput")
+def online_throughput(src: Sources) -> str:
+    t = src.csv("plots/benchmarks/online_throughput.csv", ("workers", "max_batch", "stored", "load", "clients",
+                                                           "rate", "requests_per_s", "errors", "p50_ms", "p99_ms"))
+    rows = [[int(r["workers"]), int(r["max_batch"]), n(r["stored"]),
+             f"closed, {int(r['clients'])} clients" if r["load"] == "closed" else f"open, {r['rate']:.0f} req/s",
+             f"{r['requests_per_s']:.1f}", int(r["errors"]), f"{r['p50_ms']:.0f}", f"{r['p99_ms']:.0f}"]
+            for _, r in t.iterrows()]
+    return md(["workers", "max batch", "stored", "load", "requests/s", "errors", "p50 ms", "p99 ms"], rows)
+
+
 # Targets are the issues' stated goals (constants, not results); the measured side is read.
 FAMILIARITY_TARGETS = (("test world vs holdout, per frame", ("familiarity", "test_vs_holdout"), 0.90),
                        ("train-world faults vs holdout, per frame", ("familiarity", "fault_vs_holdout"), 0.99),
