@@ -273,11 +273,16 @@ encode:
     # the familiarity score (stages/encode/novelty.py): channels fitted on fit frames, p-values on
     # calibrate, channels and rule chosen on calibrate vs the shift world and the calibrate faults
     novelty:
-      channels: [layout_kl, image_stats, image_stats_local, photometric, word_distance, topic_fit, reconstruction,
-                 cnn_mahalanobis, colour_rarity]
+      channels: [layout_kl, image_stats, image_stats_fine, image_stats_local, photometric, word_distance, topic_fit,
+                 reconstruction, cnn_mahalanobis, colour_rarity]
       select: true
       combine: auto
-      image_stats_components: 50
+      # the two residuals' components, from `python -m scripts.image_stats_components` on the choose roles
+      # (plots/encode_obstacles/image_stats_components.csv): the faults and the new condition peak near
+      # 150 components (0.992 / 0.998 against calibrate; 50: 0.981 / 0.996), the new objects keep
+      # rising with more (0.44 at 50, 0.79 at 500)
+      image_stats_components: 150
+      image_stats_fine_components: 500
       grid_rows: 3
       grid_cols: 3
       far_quantile: 0.99

@@ -187,22 +187,28 @@ def _post(client, png: bytes) -> bool:
         return False
 
 
-def closed_loop(url: str, pngs: list[bytes], clients: int, seconds: float) -> dict:
-    """``clients`` threads, each sending its next request when the last is answered."""
+def _clients(url: str, n: int) -> list:
+    """``n`` HTTP clients, made before any clock starts: building one costs tens of ms (httpx loads a
+    TLS context even for http), which a benchmark must not count as the server's latency."""
     import httpx
 
+    return [httpx.Client(base_url=url, timeout=120) for _ in range(n)]
+
+
+def closed_loop(url: str, pngs: list[bytes], clients: int, seconds: float) -> dict:
+    """``clients`` threads, each sending its next request when the last is answered."""
     lat, err = [], []
     lock = threading.Lock()
+    conns = _clients(url, clients)
     end = time.monotonic() + seconds
 
     def run(seed: int) -> None:
         rng = np.random.default_rng(seed)
-        with httpx.Client(base_url=url, timeout=120) as c:
-            while time.monotonic() < end:
-                tic = time.perf_counter()
-                ok = _post(c, pngs[int(rng.integers(len(pngs)))])
-                with lock:
-                    (lat if ok else err).append(time.perf_counter() - tic)
+        while time.monotonic() < end:
+            tic = time.perf_counter()
+            ok = _post(conns[seed], pngs[int(rng.integers(len(pngs)))])
+            with lock:
+                (lat if ok else err).append(time.perf_counter() - tic)
 
     threads = [threading.Thread(target=run, args=(i,)) for i in range(clients)]
     tic = time.perf_counter()
@@ -210,42 +216,52 @@ def closed_loop(url: str, pngs: list[bytes], clients: int, seconds: float) -> di
         th.start()
     for th in threads:
         th.join()
-    return _row(lat, err, time.perf_counter() - tic)
+    wall = time.perf_counter() - tic
+    for c in conns:
+        c.close()
+    return _row(lat, err, wall)
 
 
 def open_loop(url: str, pngs: list[bytes], rate: float, seconds: float, senders: int = 64) -> dict:
     """Poisson arrivals at ``rate`` requests/s whatever the answers do; latency counted from each
     request's scheduled arrival, so time spent queued behind a slow server counts (no coordinated
     omission)."""
-    import httpx
-
     rng = np.random.default_rng(0)
     arrivals = np.cumsum(rng.exponential(1.0 / rate, int(rate * seconds * 1.5) + 1))
     arrivals = arrivals[arrivals < seconds]
     lat, err = [], []
     lock = threading.Lock()
     nxt = iter(range(len(arrivals)))
-    t0 = time.perf_counter() + 0.2
+    conns = _clients(url, senders)
+    ready = threading.Barrier(senders + 1)
+    t0 = 0.0
 
     def run(seed: int) -> None:
-        with httpx.Client(base_url=url, timeout=120) as c:
-            while True:
-                with lock:
-                    i = next(nxt, None)
-                if i is None:
-                    return
-                due = t0 + arrivals[i]
-                time.sleep(max(0.0, due - time.perf_counter()))
-                ok = _post(c, pngs[i % len(pngs)])
-                with lock:
-                    (lat if ok else err).append(time.perf_counter() - due)
+        ready.wait()
+        while True:
+            with lock:
+                i = next(nxt, None)
+            if i is None:
+                return
+            due = t0 + arrivals[i]
+            time.sleep(max(0.0, due - time.perf_counter()))
+            ok = _post(conns[seed], pngs[i % len(pngs)])
+            with lock:
+                (lat if ok else err).append(time.perf_counter() - due)
 
     threads = [threading.Thread(target=run, args=(i,)) for i in range(senders)]
     for th in threads:
         th.start()
+    # the clock starts once every sender exists and waits: the load generator's own set-up is not
+    # charged to the first requests' latency
+    t0 = time.perf_counter() + 0.05
+    ready.wait()
     for th in threads:
         th.join()
-    return _row(lat, err, time.perf_counter() - t0)
+    wall = time.perf_counter() - t0
+    for c in conns:
+        c.close()
+    return _row(lat, err, wall)
 
 
 def _row(lat: list, err: list, wall: float) -> dict:

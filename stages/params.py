@@ -823,8 +823,8 @@ class FamiliarityParams:
                                                      "is not repeatable)")
 
 
-NOVELTY_CHANNELS = ("layout_kl", "image_stats", "image_stats_local", "photometric", "word_distance", "topic_fit",
-                    "reconstruction", "cnn_mahalanobis", "colour_rarity")
+NOVELTY_CHANNELS = ("layout_kl", "image_stats", "image_stats_fine", "image_stats_local", "photometric", "word_distance",
+                    "topic_fit", "reconstruction", "cnn_mahalanobis", "colour_rarity")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -840,6 +840,8 @@ class NoveltyParams:
                         doc="how channel p-values combine: the smallest (min_p), Fisher's sum of logs, "
                             "or the better of the two on the choose roles (auto)")
     image_stats_components: int = spec(50, ge=1, doc="PCA components of the image-statistics channel")
+    image_stats_fine_components: int = spec(500, ge=1, doc="PCA components of the image_stats_fine channel (the "
+                                            "same residual, with the train world's fine detail reconstructed)")
     grid_rows: int = spec(3, ge=1, doc="image-statistics grid rows")
     grid_cols: int = spec(3, ge=1, doc="image-statistics grid columns")
     far_quantile: float = spec(0.99, gt=0.5, lt=1, doc="a word distance is 'far' beyond this quantile of "

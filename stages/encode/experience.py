@@ -23,6 +23,7 @@ from stages.encode import baselines, consistency, interpreter, novelty, similari
 from stages.encode import familiarity_report as report
 from stages.encode.encoder import ExperienceEncoder
 from stages.encode.image_words import ImageWords
+from stages.encode.ood_scores import ImageStatsProbe
 from stages.encode.topics import TopicModel
 from stages.params import ENVIRONMENT_PROPERTIES, EncodeObstacleParams
 
@@ -30,6 +31,7 @@ log = logging.getLogger(__name__)
 
 # Scores compared in the familiarity table; every one is oriented higher = more familiar.
 # Properties whose look is mostly colour or brightness: where colour words should help.
+PROBE_COMPONENTS = 50    # the image-statistics probe of the familiarity issue, the baseline to beat
 COLOUR_PROPERTIES = ("dusk", "night", "lava_ground", "red_objects")
 
 
@@ -201,8 +203,11 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
         scores.update({f"channel_{k}": -v for k, v in channel_scores.items()})
         ablation = report.ablation_table(model, model.p_values(channel_scores), meta)
         seconds["novelty"] = time.perf_counter() - t0
-    if "channel_image_stats" in scores:
-        scores["image_stats_probe"] = scores["channel_image_stats"]     # the issue's probe, exactly
+    if encoded is not None and images is not None:
+        # the issue's probe, exactly: 50 components on the channels' fit sample (whatever the channel's own)
+        sample = novelty_fit_rows(meta, params)
+        probe = ImageStatsProbe(grid[0], grid[1], min(PROBE_COMPONENTS, len(sample) - 1), params.seed)
+        scores["image_stats_probe"] = probe.fit_features(x.image_stats[sample]).score_features(x.image_stats)
     scores["familiarity"] = familiarity
     fam_threshold = (model.threshold if model is not None
                      else float(np.quantile(familiarity[cal], params.novelty.false_alarm)))
@@ -232,18 +237,24 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
                              scores, ablation, paired)
 
 
+def novelty_fit_rows(meta: pd.DataFrame, params: EncodeObstacleParams) -> np.ndarray:
+    """The fit frames every novelty channel (and the image-statistics probe) is fitted on: a seeded
+    sample of ``max_fit_rows`` of them, in frame order."""
+    fit_idx = np.flatnonzero(meta["role"].to_numpy() == "fit")
+    rng = np.random.default_rng(params.seed)
+    return np.sort(rng.choice(fit_idx, min(params.novelty.max_fit_rows, len(fit_idx)), replace=False))
+
+
 def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded, params: EncodeObstacleParams):
     """Fit the channels on fit frames, take their reference on calibrate, choose channels and rule on the
     choose roles (calibrate vs each of :func:`familiarity_report.choice_sets`)."""
     nv = params.novelty
     role = meta["role"].to_numpy()
-    fault = meta["fault"].to_numpy().astype(bool)
-    rng = np.random.default_rng(params.seed)
-    fit_idx = np.flatnonzero(role == "fit")
-    sample = np.sort(rng.choice(fit_idx, min(nv.max_fit_rows, len(fit_idx)), replace=False))
+    sample = novelty_fit_rows(meta, params)
     model = novelty.NoveltyModel(grid=(nv.grid_rows, nv.grid_cols), per_cell=x.image_stats.shape[1] // (nv.grid_rows * nv.grid_cols),
                                  orb_far=encoded.far[0], colour_far=encoded.far[1],
-                                 image_stats_components=nv.image_stats_components, seed=params.seed,
+                                 image_stats_components=nv.image_stats_components,
+                                 image_stats_fine_components=nv.image_stats_fine_components, seed=params.seed,
                                  colour_bins=tuple(nv.colour_bins), colour_quantile=nv.colour_quantile)
     candidates = tuple(c for c in nv.channels if (c != "reconstruction" or x.reconstruction is not None)
                        and (c != "colour_rarity" or x.colour_hist is not None))

@@ -7,6 +7,11 @@ word). Each *channel* here measures one kind of novelty as a score, higher = mor
 * ``layout_kl``: KL of the frame's topic layout to its k-th most similar stored experience (Eq. 21);
 * ``image_stats``: the image-statistics probe (per-cell HSV histograms, brightness, edges), as the
   squared PCA reconstruction error (:class:`stages.encode.ood_scores.ImageStatsProbe`);
+* ``image_stats_fine``: the same residual with many more components (``image_stats_fine_components``).
+  Few components leave a frame's fine detail in every residual, so a broken camera or a new
+  condition stands out but a few new objects drown in it; many components reconstruct the train
+  world's detail too, and what is left is the detail it never showed (new objects), at the price of
+  the coarse alarms. The two alarm on different things and ``min_p`` keeps both;
 * ``photometric``: Mahalanobis distance of the per-cell brightness, contrast and edge density alone
   (a black lens: no contrast and no edges anywhere; a camera at the sky: a bright, flat frame);
 * ``word_distance``: how far the frame's ORB descriptors and colour blocks lie from their words
@@ -50,6 +55,9 @@ WORD_FEATURES = ("orb_mean", "orb_max", "orb_far", "colour_mean", "colour_max", 
 TOPIC_FEATURES = ("neg_log_likelihood_per_token", "unseen_share")
 PHOTOMETRIC_PER_CELL = 3          # the last columns of each cell's image statistics: V mean, V std, edges
 RECONSTRUCTION_FLOOR = 1e-6       # added to a cell's reconstruction error before its log (a perfect cell)
+EMBED_COMPONENTS = 50             # leading whitened PCA scores in :meth:`NoveltyModel.embed`: past these the
+                                  # components are noise, and whitening would blow them up into the distance
+IMAGE_STATS_CHANNELS = ("image_stats", "image_stats_fine")
 
 
 def word_features(orb_dist: list[np.ndarray], colour_dist: list[np.ndarray], orb_far: float,
@@ -216,6 +224,7 @@ class NoveltyModel:
     orb_far: float
     colour_far: float
     image_stats_components: int = 50
+    image_stats_fine_components: int = 500
     seed: int = 0
     colour_bins: tuple[int, int, int] = (45, 16, 16)
     colour_quantile: float = 0.999
@@ -260,8 +269,9 @@ class NoveltyModel:
         """Fit each named channel's model on ``x`` (fit frames only: the caller passes those rows)."""
         n_cells = self.grid[0] * self.grid[1]
         for name in names:
-            if name == "image_stats":
-                k = min(self.image_stats_components, len(x) - 1, x.image_stats.shape[1])
+            if name in IMAGE_STATS_CHANNELS:
+                k = self.image_stats_components if name == "image_stats" else self.image_stats_fine_components
+                k = min(k, len(x) - 1, x.image_stats.shape[1])
                 self.models[name] = ImageStatsProbe(self.grid[0], self.grid[1], k, self.seed).fit_features(x.image_stats)
             elif name == "photometric":
                 cols = photometric_columns(n_cells, self.per_cell)
@@ -295,7 +305,7 @@ class NoveltyModel:
                 out[name] = np.asarray(x.kth_kl, np.float64)
             elif name == "cnn_mahalanobis":
                 out[name] = np.asarray(x.cnn_mahalanobis, np.float64)
-            elif name == "image_stats":
+            elif name in IMAGE_STATS_CHANNELS:
                 out[name] = -self.models[name].score_features(x.image_stats)
             elif name == "photometric":
                 out[name] = self.models[name].score(x.image_stats[:, photometric_columns(n_cells, self.per_cell)])
@@ -354,8 +364,8 @@ class NoveltyModel:
         parts = []
         probe = self.models.get("image_stats")
         if probe is not None:
-            pca = probe.pca_
-            parts.append(pca.transform(np.asarray(x.image_stats, np.float64)) / np.sqrt(pca.explained_variance_))
+            pca, k = probe.pca_, min(EMBED_COMPONENTS, probe.pca_.n_components_)
+            parts.append(pca.transform(np.asarray(x.image_stats, np.float64))[:, :k] / np.sqrt(pca.explained_variance_[:k]))
         for name, data in (("word_distance", x.words), ("topic_fit", x.topic_fit)):
             if name in self.models:
                 parts.append(self.models[name].scaler_.transform(np.asarray(data, np.float64)))
@@ -366,7 +376,7 @@ class NoveltyModel:
     @property
     def embed_width(self) -> int:
         """Values per :meth:`embed` row."""
-        width = self.models["image_stats"].pca_.n_components_ if "image_stats" in self.models else 0
+        width = min(EMBED_COMPONENTS, self.models["image_stats"].pca_.n_components_) if "image_stats" in self.models else 0
         return width + sum(len(self.models[n].scaler_.scale_) for n in ("word_distance", "topic_fit")
                            if n in self.models)
 

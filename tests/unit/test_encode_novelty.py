@@ -265,3 +265,37 @@ def test_select_channels_drops_an_early_pick_that_later_ones_make_redundant():
     tried = [row["channels"] for row in table]
     assert tried[:3] == ["a", "b", "c"] and "a+b+c" in tried        # a first, then all three
     assert set(chosen) == {"b", "c"}
+
+
+def test_image_stats_channels_are_scikit_learn_pca_residuals_with_their_own_component_counts():
+    from sklearn.decomposition import PCA
+
+    rng = np.random.default_rng(7)
+    fit, new = _inputs(300, rng), _inputs(40, rng, 0.5)
+    m = novelty.NoveltyModel(grid=(3, 3), per_cell=131, orb_far=1, colour_far=1, image_stats_components=20,
+                             image_stats_fine_components=120, seed=3)
+    m.fit_channels(fit, ("image_stats", "image_stats_fine"))
+    scores = m.channel_scores(new, ("image_stats", "image_stats_fine"))
+    for name, k in (("image_stats", 20), ("image_stats_fine", 120)):
+        pca = PCA(k, random_state=3).fit(fit.image_stats.astype(np.float64))
+        f = new.image_stats.astype(np.float64)
+        expected = ((f - pca.inverse_transform(pca.transform(f))) ** 2).sum(axis=1)
+        np.testing.assert_allclose(scores[name], expected, rtol=1e-6)
+    # more components reconstruct more of every frame: the fine residual is the smaller one
+    assert (scores["image_stats_fine"] < scores["image_stats"]).all()
+    # the ingest embedding keeps only the leading whitened components, however many the channel fits
+    m120 = novelty.NoveltyModel(grid=(3, 3), per_cell=131, orb_far=1, colour_far=1, image_stats_components=120)
+    m120.fit_channels(fit, ("image_stats",))
+    assert m120.embed_width == novelty.EMBED_COMPONENTS == m120.embed(new).shape[1]
+
+
+def test_novelty_fit_rows_are_a_seeded_sample_of_fit_frames_in_frame_order():
+    from stages.encode import experience
+
+    _, meta = _table(np.random.default_rng(8))
+    params = EncodeObstacleParams(novelty=NoveltyParams(max_fit_rows=100))
+    rows = experience.novelty_fit_rows(meta, params)
+    assert set(meta["role"].to_numpy()[rows]) == {"fit"} and len(rows) == 100 and (np.diff(rows) > 0).all()
+    np.testing.assert_array_equal(rows, experience.novelty_fit_rows(meta, params))
+    other = experience.novelty_fit_rows(meta, dataclasses_replace(params, seed=params.seed + 1))
+    assert not np.array_equal(rows, other)
