@@ -278,7 +278,7 @@ encode:
       select: true
       combine: auto
       # the two residuals' components, from `python -m scripts.image_stats_components` on the choose roles
-      # (plots/encode_obstacles/image_stats_components.csv): the faults and the new condition peak near
+      # (plots/choices/image_stats_components.csv): the faults and the new condition peak near
       # 150 components (0.992 / 0.998 against calibrate; 50: 0.981 / 0.996), the new objects keep
       # rising with more (0.44 at 50, 0.79 at 500)
       image_stats_components: 150

@@ -26,7 +26,7 @@ from stages.record.recording import read_obstacle_recording
 from stages.record.roles import CHOOSE_ROLES, REPORT_ROLES
 from stages.simulate.frames import FRAMES_SCHEMA
 
-OUT = artifacts.PLOTS_DIR / "encode_obstacles" / "image_stats_components.csv"
+OUT = artifacts.PLOTS_DIR / "choices" / "image_stats_components.csv"     # not a stage output: no stage rewrites it
 
 
 def choose_sets(meta: pd.DataFrame) -> dict[str, np.ndarray]:

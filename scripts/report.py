@@ -499,6 +499,13 @@ def familiarity_ablation(src: Sources) -> str:
                                                for _, r in t.iterrows()])
 
 
+@table("image_stats_components")
+def image_stats_components(src: Sources) -> str:
+    t = src.csv("plots/choices/image_stats_components.csv", ("components",))
+    cols = [c for c in t.columns if c != "components"]
+    return md(["components"] + cols, [[f"{int(r['components'])}"] + [f3(r[c]) for c in cols] for _, r in t.iterrows()])
+
+
 @table("sparse_floor")
 def sparse_floor(src: Sources) -> str:
     t = src.csv("plots/benchmarks/sparse_floor_cost.csv", ("sparse_floor",))
