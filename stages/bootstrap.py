@@ -45,3 +45,62 @@ def paired_difference(metric: Metric, y: np.ndarray, a: np.ndarray, b: np.ndarra
     r4 = lambda x: round(float(x), 4)  # noqa: E731
     return {"mean": r4(observed[0] - observed[1]), "ci_low": r4(lo), "ci_high": r4(hi),
             "groups": int(len(ids)), "n_boot": int(len(diffs)), "skipped": int(skipped)}
+
+
+def group_resample_counts(groups: np.ndarray, n_boot: int, seed: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """The resamples :func:`paired_difference` draws, as counts: (n_boot, rows) how often each row is in
+    each resample (its group's draws), and the group index of each row. Same seed, same resamples."""
+    ids, inverse = np.unique(np.asarray(groups), return_inverse=True)
+    rng = np.random.default_rng(seed)
+    counts = np.stack([np.bincount(rng.integers(len(ids), size=len(ids)), minlength=len(ids))
+                       for _ in range(n_boot)])
+    return counts[:, inverse].astype(np.float64), inverse
+
+
+def weighted_auroc(y: np.ndarray, score: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """AUROC (``y`` true positive) of ``score`` under each row of ``weights`` (k, rows): what
+    roc_auc_score gives with ``sample_weight``, i.e. on rows repeated as often as their weight. Ties
+    count one half. NaN where a weighting leaves one class only."""
+    y, score = np.asarray(y, bool), np.asarray(score, np.float64)
+    W = np.atleast_2d(np.asarray(weights, np.float64))
+    order = np.argsort(score, kind="stable")
+    s, pos = score[order], y[order]
+    starts = np.flatnonzero(np.r_[True, s[1:] != s[:-1]])       # the first row of each tied value
+    Ws = W[:, order]
+    p = np.add.reduceat(Ws * pos, starts, axis=1)                # positive weight per tied value
+    n = np.add.reduceat(Ws * ~pos, starts, axis=1)               # negative weight per tied value
+    below = np.cumsum(n, axis=1) - n                             # negatives strictly below each value
+    wp, wn = p.sum(axis=1), n.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        auc = (p * (below + 0.5 * n)).sum(axis=1) / (wp * wn)
+    return np.where((wp > 0) & (wn > 0), auc, np.nan)
+
+
+def paired_auroc_difference(y: np.ndarray, a: np.ndarray, b: np.ndarray, groups: np.ndarray,
+                            n_boot: int = 1000, confidence: float = 0.95, seed: int = 0,
+                            counts: np.ndarray | None = None) -> dict:
+    """:func:`paired_difference` for AUROC, the same resamples and the same answer, vectorised over
+    resamples (a resample is a weighting of the rows: :func:`weighted_auroc`). ``counts``: the
+    resamples of :func:`group_resample_counts`, when many scores are compared on the same rows."""
+    y, a, b, groups = (np.asarray(v) for v in (y, a, b, groups))
+    if not (a.shape == b.shape == y.shape == groups.shape) or y.ndim != 1:
+        raise ValueError(f"paired_auroc_difference: y {y.shape}, a {a.shape}, b {b.shape} and groups "
+                         f"{groups.shape} must be the same 1-D rows")
+    if not 0 < confidence < 1 or n_boot < 1:
+        raise ValueError(f"paired_auroc_difference: confidence must be in (0, 1) and n_boot ≥ 1, got "
+                         f"{confidence}, {n_boot}")
+    y = y.astype(bool)
+    if y.all() or not y.any():
+        return {"frames": int(len(y))}
+    observed = weighted_auroc(y, a, np.ones(len(y)))[0] - weighted_auroc(y, b, np.ones(len(y)))[0]
+    if counts is None:
+        counts, _ = group_resample_counts(groups, n_boot, seed)
+    diffs = weighted_auroc(y, a, counts) - weighted_auroc(y, b, counts)
+    kept = diffs[np.isfinite(diffs)]
+    skipped = int(len(diffs) - len(kept))
+    if not len(kept):
+        return {"frames": int(len(y)), "skipped": skipped}
+    lo, hi = np.quantile(kept, [(1 - confidence) / 2, (1 + confidence) / 2])
+    r4 = lambda x: round(float(x), 4)  # noqa: E731
+    return {"mean": r4(observed), "ci_low": r4(lo), "ci_high": r4(hi),
+            "groups": int(len(np.unique(groups))), "n_boot": int(len(kept)), "skipped": skipped}

@@ -89,7 +89,8 @@ def _auroc(y: np.ndarray, s: np.ndarray) -> float | None:
 def paired_against_baselines(scores: dict[str, np.ndarray], meta: pd.DataFrame, baselines: tuple[str, ...],
                              n_boot: int, seed: int) -> dict:
     """task -> baseline -> familiarity's AUROC minus the baseline's, with a paired path-bootstrap
-    interval (:func:`stages.bootstrap.paired_difference`), on the report tasks of :data:`PAIRED_TASKS`."""
+    interval (:func:`stages.bootstrap.paired_auroc_difference`: paired_difference's resamples,
+    vectorised), on the report tasks of :data:`PAIRED_TASKS`."""
     from stages import bootstrap
 
     report, _ = task_masks(meta)
@@ -101,8 +102,9 @@ def paired_against_baselines(scores: dict[str, np.ndarray], meta: pd.DataFrame, 
         if not (inside.any() and outside.any()):
             continue
         y = inside[rows]
-        out[task] = {b: bootstrap.paired_difference(_auroc, y, scores["familiarity"][rows], scores[b][rows],
-                                                    key[rows], n_boot, seed=seed)
+        counts, _ = bootstrap.group_resample_counts(key[rows], n_boot, seed)     # one set of resamples per task
+        out[task] = {b: bootstrap.paired_auroc_difference(y, scores["familiarity"][rows], scores[b][rows],
+                                                          key[rows], n_boot, seed=seed, counts=counts)
                      for b in baselines if b in scores}
     return out
 
