@@ -201,13 +201,9 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
             model.models["autoencoder"] = autoencoder
         familiarity = model.familiarity(x)
         scores.update({f"channel_{k}": -v for k, v in channel_scores.items()})
+        scores["image_stats_probe"] = probe_scores(x, meta, params)
         ablation = report.ablation_table(model, model.p_values(channel_scores), meta)
         seconds["novelty"] = time.perf_counter() - t0
-    if encoded is not None and images is not None:
-        # the issue's probe, exactly: 50 components on the channels' fit sample (whatever the channel's own)
-        sample = novelty_fit_rows(meta, params)
-        probe = ImageStatsProbe(grid[0], grid[1], min(PROBE_COMPONENTS, len(sample) - 1), params.seed)
-        scores["image_stats_probe"] = probe.fit_features(x.image_stats[sample]).score_features(x.image_stats)
     scores["familiarity"] = familiarity
     fam_threshold = (model.threshold if model is not None
                      else float(np.quantile(familiarity[cal], params.novelty.false_alarm)))
@@ -235,6 +231,16 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
     return FamiliarityResult(frame, threshold, table, detection, fault_headline(meta, fam.similar_count),
                              historical_auroc(fam.historical_accuracy, correct, role), seconds, model, sel_table,
                              scores, ablation, paired)
+
+
+def probe_scores(x: "novelty.NoveltyInputs", meta: pd.DataFrame, params: EncodeObstacleParams) -> np.ndarray:
+    """The issue's image-statistics probe, exactly (the baseline to beat): a PCA of
+    :data:`PROBE_COMPONENTS` on the channels' fit sample, whatever the channels' own counts; higher =
+    more familiar."""
+    sample = novelty_fit_rows(meta, params)
+    nv = params.novelty
+    probe = ImageStatsProbe(nv.grid_rows, nv.grid_cols, min(PROBE_COMPONENTS, len(sample) - 1), params.seed)
+    return probe.fit_features(x.image_stats[sample]).score_features(x.image_stats)
 
 
 def novelty_fit_rows(meta: pd.DataFrame, params: EncodeObstacleParams) -> np.ndarray:
