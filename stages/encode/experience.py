@@ -29,9 +29,9 @@ from stages.params import ENVIRONMENT_PROPERTIES, EncodeObstacleParams
 
 log = logging.getLogger(__name__)
 
+PROBE_COMPONENTS = 50    # the image-statistics probe of the familiarity issue, the baseline to beat
 # Scores compared in the familiarity table; every one is oriented higher = more familiar.
 # Properties whose look is mostly colour or brightness: where colour words should help.
-PROBE_COMPONENTS = 50    # the image-statistics probe of the familiarity issue, the baseline to beat
 COLOUR_PROPERTIES = ("dusk", "night", "lava_ground", "red_objects")
 
 
