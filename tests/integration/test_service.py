@@ -266,14 +266,24 @@ def test_50_concurrent_clients_for_30_s_get_no_error(server, frames):
     assert counts["requests"] >= 2 * n_clients
 
 
+# The predictors' outputs: they read p(blocked), which a shared forward pass moves by an ulp.
+CLASSIFIER_DOWNSTREAM = ("expected_accuracy", "strategy_probability", "shap")
+
+
 def assert_same_answer(a, b, where: str = "answer") -> None:
     """Equal field by field: strings, counts and decisions exactly; numbers to float32 precision
     (relative 1e-5), since torch's float32 sums run in another order when frames share a forward pass
-    (the classifier's, an MLP predictor's); SHAP values to 1e-3 (log-odds), since an MLP's
-    DeepExplainer (DeepLIFT's rescale rule, Δoutput / Δinput at each ReLU) magnifies them where a unit
-    sits near its kink: on the tiny run, p(blocked) moved by 3e-8 moved a SHAP value by 9e-5 (the
-    explainer itself gives identical rows identical values, one or many). The timings and the batch
-    size are not part of the answer."""
+    (oneDNN and MKL pick other kernels for another batch size: p(blocked) moves by an ulp, 3e-8).
+
+    The predictors' outputs and SHAP values to 1e-3: on the tiny run the classifier is untrained, so
+    its p(blocked) spreads by 9e-5 (std) over the frames, and the predictors' standardization turns an
+    ulp into 3e-4 standard deviations (measured: frame 1's expected accuracy moved by 1.3e-4; on the
+    default run's spread, std 0.42, the same ulp is 7e-8 of one). An MLP's DeepExplainer (DeepLIFT's
+    rescale rule, Δoutput / Δinput at each ReLU) magnifies it further where a unit sits near its kink
+    (measured: 9e-5 in a SHAP value); the explainer itself gives identical rows identical values. A
+    frame given another frame's answer still fails: the 24 frames' expected accuracies span 0 to 0.5,
+    and their topics and familiarity, which no forward pass touches, must match to float32 precision.
+    The timings and the batch size are not part of the answer."""
     if isinstance(a, dict):
         keys = set(a) - {"timings_ms", "batch_size"}
         assert keys == set(b) - {"timings_ms", "batch_size"}, where
@@ -284,7 +294,9 @@ def assert_same_answer(a, b, where: str = "answer") -> None:
         for i, (x, y) in enumerate(zip(a, b)):
             assert_same_answer(x, y, f"{where}[{i}]")
     elif isinstance(a, float) and not isinstance(b, bool):
-        tol = {"rel_tol": 0.0, "abs_tol": 1e-3} if "shap" in where else {"rel_tol": 1e-5, "abs_tol": 1e-6}
+        field = where.rsplit(".", 1)[-1]
+        downstream = any(f in field for f in CLASSIFIER_DOWNSTREAM)
+        tol = {"rel_tol": 0.0, "abs_tol": 1e-3} if downstream else {"rel_tol": 1e-5, "abs_tol": 1e-6}
         assert math.isclose(a, b, **tol), f"{where}: {a} != {b}"
     else:
         assert a == b, f"{where}: {a!r} != {b!r}"
