@@ -147,8 +147,6 @@ def cmd_assess(args) -> int:
 
 
 def cmd_serve(args) -> int:
-    import uvicorn
-
     from stages.online import auth
 
     if args.token_file:     # the workers read the file themselves: the token never enters argv or the env
@@ -173,8 +171,14 @@ def cmd_serve(args) -> int:
         os.environ["CAML_SYNTHETIC_BANK"] = str(args.synthetic_bank)
     if args.store:
         os.environ["CAML_STORE"] = str(Path(args.store).resolve())
-    uvicorn.run("stages.online.service:app_from_env", factory=True, host=args.host, port=args.port,
-                workers=args.workers, log_level="warning")
+    from stages.online.listen import serve_workers
+
+    try:
+        serve_workers("stages.online.service:app_from_env", args.host, args.port, args.workers,
+                      factory=True, log_level="warning")
+    except OSError as exc:
+        print(f"caml serve: {exc}", file=sys.stderr)
+        return EXIT_USAGE
     return EXIT_OK
 
 

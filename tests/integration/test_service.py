@@ -334,6 +334,23 @@ def test_batched_answers_equal_one_at_a_time(server, frames):
         assert_same_answer(a, b, f"frame {i}")
 
 
+def test_two_workers_serve_the_same_answers(tiny_obstacle_repo, server, frames, tmp_path):
+    """``--workers 2`` (the supervisor on stages.online.listen's socket): both processes come up
+    and a frame gets the answer one worker gives it."""
+    png = frames[0]
+    with httpx.Client(base_url=server, timeout=120) as client:
+        one = client.post("/assess", files={"image": ("f.png", png, "image/png")}).json()
+    with serve(tiny_obstacle_repo, tmp_path / "store.sqlite", workers=2) as (url, _):
+        with httpx.Client(base_url=url, timeout=120) as client:
+            # several connections: the kernel spreads them over the workers' shared socket
+            answers = [httpx.post(url + "/assess", files={"image": ("f.png", png, "image/png")}, timeout=120)
+                       for _ in range(8)]
+            assert client.get("/health").status_code == 200
+    for r in answers:
+        assert r.status_code == 200, r.text
+        assert_same_answer(one, r.json())
+
+
 # -- the Element Ingester ----------------------------------------------------------------------
 def _condition_names(a: dict) -> list[str]:
     return [c["name"] for c in a["performance_conditions"] + a["strategy_conditions"]]
