@@ -8,7 +8,8 @@
 * the real service (``caml serve``) per worker count, ``--max-batch`` (1: one frame at a time; 16:
   the dynamic batcher) and stored experiences (100k, 1 M: ``--synthetic-bank``): closed-loop
   requests/s with p50 / p99 at 1, 8 and 50 clients, and open-loop p50 / p99 at 25, 50 and 75
-  Poisson arrivals per second (``--write``: the table to plots/benchmarks/online_throughput.csv);
+  Poisson arrivals per second (``--write``: the tables to plots/benchmarks/online_latency.csv and
+  online_throughput.csv, so that the service's figures travel with the machine's per-frame speed);
 * ``--parity``: the online assessment of every recorded frame against the offline stages' outputs.
 
 The components are the very functions :class:`stages.online.assessor.OnlineAssessor` and
@@ -174,8 +175,18 @@ def latency_table(res: dict[int, dict[str, np.ndarray]], n_frames: int) -> str:
     return "\n".join(lines)
 
 
+def latency_rows(res: dict[int, dict[str, np.ndarray]]) -> pd.DataFrame:
+    """The latency table as rows (component, stored, p50_ms, p99_ms): what the throughput table's
+    machine did per frame, committed beside it."""
+    return pd.DataFrame([{"component": k, "label": LABELS[k].replace("**", ""), "stored": s,
+                          "p50_ms": round(float(np.percentile(res[s][k], 50)), 3),
+                          "p99_ms": round(float(np.percentile(res[s][k], 99)), 3)}
+                         for k in (*COMPONENTS, "total") for s in BANK_SIZES])
+
+
 # -- the service -------------------------------------------------------------------------------
 THROUGHPUT_CSV = Path("plots/benchmarks/online_throughput.csv")
+LATENCY_CSV = Path("plots/benchmarks/online_latency.csv")
 
 
 def _post(client, png: bytes) -> bool:
@@ -355,7 +366,8 @@ def main() -> None:
     ap.add_argument("--max-wait-ms", type=float, default=2.0)
     ap.add_argument("--service-banks", type=int, nargs="+", default=[100_000, 1_000_000],
                     help="stored experiences (caml serve --synthetic-bank; 0: the stage's own bank)")
-    ap.add_argument("--write", action="store_true", help=f"write the service table to {THROUGHPUT_CSV}")
+    ap.add_argument("--write", action="store_true",
+                    help=f"write the latency table to {LATENCY_CSV} and the service table to {THROUGHPUT_CSV}")
     ap.add_argument("--parity", action="store_true", help="also assess every recorded frame against the stages' outputs")
     ap.add_argument("--parity-only", action="store_true", help="only the parity check")
     ap.add_argument("--batch", type=int, default=256, help="frames per batch for the parity check")
@@ -376,6 +388,9 @@ def main() -> None:
             print(f"timed steps vs assess_images, decision mismatches on 20 frames: {check_faithful(a, images)}")
             res = bench_latency(a, images)
         print(latency_table(res, len(images)))
+        if args.write:
+            artifacts.write_csv(latency_rows(res), LATENCY_CSV)
+            print(f"wrote {LATENCY_CSV}")
         if args.service_seconds > 0:
             pngs = pq.read_table(root / FRAMES, columns=["png"]).slice(0, 2000).column("png").to_pylist()
             rows = []

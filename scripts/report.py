@@ -522,6 +522,16 @@ def similarity_scale(src: Sources) -> str:
     return md(["stored", "search", "queries", "ms per query (mean)", "speed-up over dense", "recall@50"], rows)
 
 
+@table("online_latency")
+def online_latency(src: Sources) -> str:
+    t = src.csv("plots/benchmarks/online_latency.csv", ("component", "label", "stored", "p50_ms", "p99_ms"))
+    sizes = sorted(t["stored"].unique())
+    rows = [[label] + [f"{f2(g[g['stored'] == s]['p50_ms'].iloc[0])} / {f2(g[g['stored'] == s]['p99_ms'].iloc[0])}"
+                       for s in sizes]
+            for label, g in t.groupby("label", sort=False)]
+    return md(["component (ms per frame, p50 / p99)"] + [f"{n(s)} stored" for s in sizes], rows)
+
+
 @table("online_throughput")
 def online_throughput(src: Sources) -> str:
     t = src.csv("plots/benchmarks/online_throughput.csv", ("workers", "max_batch", "stored", "load", "clients",
