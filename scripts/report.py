@@ -522,6 +522,19 @@ def similarity_scale(src: Sources) -> str:
     return md(["stored", "search", "queries", "ms per query (mean)", "speed-up over dense", "recall@50"], rows)
 
 
+@table("failure_signals")
+def failure_signals(src: Sources) -> str:
+    t = src.csv("plots/choices/failure_signals.csv", ("role", "signal", "frames", "errors", "deployed_accuracy",
+                                                      "member_accuracy", "auroc", "minus_msp", "ci_low", "ci_high"))
+    rows = [[r["role"], r["signal"], n(r["frames"]), n(r["errors"]), f3(r["deployed_accuracy"]),
+             f3(r["member_accuracy"]), f3(r["auroc"]),
+             DASH if r["signal"] == "msp" else ci({"mean": r["minus_msp"], "ci_low": r["ci_low"],
+                                                   "ci_high": r["ci_high"]})]
+            for _, r in t.iterrows()]
+    return md(["role", "signal", "frames", "errors", "deployed accuracy", "member accuracy", "failure AUROC",
+               "minus msp [95 %]"], rows)
+
+
 @table("online_latency")
 def online_latency(src: Sources) -> str:
     t = src.csv("plots/benchmarks/online_latency.csv", ("component", "label", "stored", "p50_ms", "p99_ms"))
