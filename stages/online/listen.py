@@ -3,8 +3,9 @@
 uvicorn's ``--workers N`` supervisor binds its socket with ``proto`` 0 (uvicorn 0.54, issue
 Kludex/uvicorn#3149); the sockets it accepts inherit that, and asyncio only sets TCP_NODELAY on a
 socket that reports IPPROTO_TCP. Nagle's algorithm then holds each keep-alive response until the
-client's delayed ACK: measured here, /health 44 ms with 2 workers against 1.4 ms with one, a lone
-client's /assess 80 ms against 33 ms. A listener made with ``proto=IPPROTO_TCP`` fixes every worker.
+client's delayed ACK (a scratch check: /health 44 ms with 2 workers against 1.4 ms with one; in
+``benchmarks.online``'s table a lone client took 72 ms with 2 workers against 29 ms with one before,
+56 against 50 after). A listener made with ``proto=IPPROTO_TCP`` fixes every worker.
 """
 from __future__ import annotations
 
