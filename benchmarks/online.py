@@ -162,26 +162,23 @@ def check_faithful(a: OnlineAssessor, images: list[np.ndarray], n: int = 20) -> 
     return sum(assess_one(a, im, bank, ok, strat)[1] != a.assess_images(im[None])[0]["decision"] for im in images[:n])
 
 
-def latency_table(res: dict[int, dict[str, np.ndarray]], n_frames: int) -> str:
-    head = "| component | " + " | ".join(f"{s // 1000}k p50 | {s // 1000}k p99" for s in BANK_SIZES) + " |"
-    lines = [f"Latency per frame, ms, one frame at a time, one core ({n_frames} frames):", "", head,
-             "|" + "---|" * (1 + 2 * len(BANK_SIZES))]
-    for k in (*COMPONENTS, "total"):
-        cells = []
-        for s in BANK_SIZES:
-            v = res[s][k]
-            cells += [f"{np.percentile(v, 50):.3f}", f"{np.percentile(v, 99):.3f}"]
-        lines.append(f"| {LABELS[k]} | " + " | ".join(cells) + " |")
-    return "\n".join(lines)
-
-
 def latency_rows(res: dict[int, dict[str, np.ndarray]]) -> pd.DataFrame:
-    """The latency table as rows (component, stored, p50_ms, p99_ms): what the throughput table's
-    machine did per frame, committed beside it."""
+    """The latency table as rows (component, label, stored, p50_ms, p99_ms): what the throughput
+    table's machine did per frame, committed beside it."""
     return pd.DataFrame([{"component": k, "label": LABELS[k].replace("**", ""), "stored": s,
                           "p50_ms": round(float(np.percentile(res[s][k], 50)), 3),
                           "p99_ms": round(float(np.percentile(res[s][k], 99)), 3)}
                          for k in (*COMPONENTS, "total") for s in BANK_SIZES])
+
+
+def latency_table(res: dict[int, dict[str, np.ndarray]], n_frames: int) -> str:
+    head = "| component | " + " | ".join(f"{s // 1000}k p50 | {s // 1000}k p99" for s in BANK_SIZES) + " |"
+    lines = [f"Latency per frame, ms, one frame at a time, one core ({n_frames} frames):", "", head,
+             "|" + "---|" * (1 + 2 * len(BANK_SIZES))]
+    for k, g in latency_rows(res).groupby("component", sort=False):
+        cells = [f"{v:.3f}" for _, r in g.iterrows() for v in (r["p50_ms"], r["p99_ms"])]
+        lines.append(f"| {LABELS[k]} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
 
 
 # -- the service -------------------------------------------------------------------------------

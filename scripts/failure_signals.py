@@ -28,7 +28,7 @@ import pandas as pd
 import torch
 from sklearn.metrics import roc_auc_score
 
-from scripts.mc_dropout_probe import _entropy, mc_passes
+from scripts.mc_dropout_probe import mc_passes, mc_signals
 from stages import artifacts
 from stages.bootstrap import paired_auroc_difference
 from stages.params import ObstacleTrainParams, load_params
@@ -43,12 +43,9 @@ MODEL = artifacts.DATA_DIR / "train" / "obstacle_classifier.pt"
 
 
 def signals(p: np.ndarray, mc: np.ndarray, p_member: np.ndarray) -> dict[str, np.ndarray]:
-    """Confidence scores (higher = more likely right) of each signal."""
+    """Confidence scores (higher = more likely right): MC dropout's (``mc``: (passes, n)) and the pair's."""
     msp = lambda q: np.maximum(q, 1 - q)  # noqa: E731
-    mc_mean = mc.mean(axis=1)
-    return {"msp": msp(p), "mc_msp": msp(mc_mean), "mc_std": -mc.std(axis=1),
-            "mc_mi": -(_entropy(mc_mean) - _entropy(mc).mean(axis=1)),
-            "pair_msp": msp((p + p_member) / 2), "pair_agreement": -np.abs(p - p_member)}
+    return mc_signals(p, mc) | {"pair_msp": msp((p + p_member) / 2), "pair_agreement": -np.abs(p - p_member)}
 
 
 def score_table(conf: dict[str, np.ndarray], wrong: np.ndarray, role: np.ndarray, groups: np.ndarray,
@@ -101,7 +98,7 @@ def main() -> None:
     images = frames.images[choose_r]
     p = meta["p_blocked"].to_numpy()[choose].astype(np.float64)
     p_member = predict_proba(member, images, params.eval_batch_size).astype(np.float64)
-    mc = mc_passes(load_model(MODEL), images, args.passes, params.seed).T.astype(np.float64)
+    mc = mc_passes(load_model(MODEL), images, args.passes, params.seed).astype(np.float64)
     blocked = frames.blocked[choose_r].astype(bool)
     wrong = ~meta["correct"].to_numpy().astype(bool)[choose]
     groups = (meta["world"].astype(str) + "/" + meta["path"].astype(str)).to_numpy()[choose]

@@ -45,6 +45,15 @@ def _entropy(q: np.ndarray) -> np.ndarray:
     return -(q * np.log(q) + (1 - q) * np.log(1 - q))
 
 
+def mc_signals(p: np.ndarray, passes: np.ndarray) -> dict[str, np.ndarray]:
+    """Confidence scores (higher = more likely right) from the deployed p(blocked) ``p`` (n,) and the
+    (passes, n) MC-dropout p(blocked): the softmax response, the mean's response, minus the passes'
+    spread, minus the mutual information."""
+    mean = passes.mean(axis=0)
+    return {"msp": np.maximum(p, 1 - p), "mc_msp": np.maximum(mean, 1 - mean), "mc_std": -passes.std(axis=0),
+            "mc_mi": -(_entropy(mean) - _entropy(passes).mean(axis=0))}
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1000, help="frames drawn per role (seeded)")
@@ -66,11 +75,9 @@ def main() -> None:
         idx = np.sort(rng.choice(pool, min(a.frames, len(pool)), replace=False))
         images = to_tensor(np.stack([decode_png(b) for b in png["png"].iloc[idx]]))
         pb = mc_passes(model, images, a.passes, a.seed)
-        mean = pb.mean(axis=0)
         p = rec["p_blocked"].to_numpy()[idx]
         wrong = ~rec["correct"].to_numpy(bool)[idx]
-        scores = {"msp": np.maximum(p, 1 - p), "mc_msp": np.maximum(mean, 1 - mean), "spread": -pb.std(axis=0),
-                  "mi": -(_entropy(mean) - _entropy(pb).mean(axis=0))}
+        scores = mc_signals(p, pb)
         cells = " | ".join(f"{roc_auc_score(wrong, -s):.3f}" for s in scores.values())
         print(f"| {role} ({len(idx):,}, {1 - wrong.mean():.3f}) | {cells} |")
 

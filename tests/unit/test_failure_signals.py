@@ -40,7 +40,7 @@ def test_a_frame_gets_the_same_passes_in_any_batch():
 
 def test_signals_match_their_formulas():
     p = np.array([0.9, 0.2, 0.5])
-    mc = np.array([[0.1, 0.9], [0.2, 0.2], [0.5, 0.5]])
+    mc = np.array([[0.1, 0.9], [0.2, 0.2], [0.5, 0.5]]).T      # (passes, frames)
     member = np.array([0.7, 0.6, 0.5])
     s = signals(p, mc, member)
     h = lambda q: -(q * np.log(q) + (1 - q) * np.log(1 - q))  # noqa: E731
