@@ -325,6 +325,7 @@ stages:
       - stages/predict/explain.py
       - stages/predict/evaluation.py
       - stages/predict/performance.py
+      - stages/predict/calibration.py
       - stages/predict/risk.py
       - stages/predict/trust.py
       - stages/predict/confidnet.py

@@ -640,11 +640,38 @@ def performance_choice(src: Sources) -> str:
 
 @table("calibration")
 def calibration(src: Sources) -> str:
+    """The deployed map's ECE beside the maps that differ from it in one thing each."""
     perf = src.metrics("predict_obstacles")["performance"]
-    rows = [[s, f3(perf[s]["competency"]["ece_calibrate_only_map"]), f3(perf[s]["competency"]["ece"])]
-            for s in ("holdout", "test")]
-    return md(["frames", "ECE, map fitted on calibrate alone", f"ECE, map fitted on {' + '.join(perf['calibration_roles'])}"],
-              rows)
+    roles = " + ".join(perf["calibration_roles"])
+    by_fam = perf.get("calibration_by") == "familiarity"
+    rule = "one map per familiarity verdict" if by_fam else "one map"
+    head = ["frames", f"ECE, {rule}, fitted on calibrate alone"]
+    head += [f"ECE, one map, fitted on {roles}"] if by_fam else []
+    head += [f"ECE, deployed: {rule}, fitted on {roles}"]
+    keys = ["ece_calibrate_only_map"] + (["ece_pooled_map"] if by_fam else []) + ["ece"]
+    return md(head, [[s] + [f3(perf[s]["competency"][k]) for k in keys] for s in ("holdout", "test")])
+
+
+@table("calibration_difference")
+def calibration_difference(src: Sources) -> str:
+    perf = src.metrics("predict_obstacles")["performance"]
+    rows = [[s, ci(perf[s]["competency_minus_pooled_map_ece"])] for s in ("holdout", "test")
+            if "competency_minus_pooled_map_ece" in perf[s]]
+    return md(["frames", "ECE, per verdict minus pooled [95 % CI]"], rows)
+
+
+@table("calibration_choice")
+def calibration_choice(src: Sources) -> str:
+    """The path-cross-validated ECE of each calibration rule on the calibration roles, and the
+    classifier's accuracy there by familiarity verdict."""
+    perf = src.metrics("predict_obstacles")["performance"]
+    cv = perf.get("calibration_cv") or {}
+    roles = perf["calibration_roles"]
+    rows = [[f"**{r}**" if r == perf.get("calibration_by") else r] + [f3(cv[r][x]) for x in roles] + [f3(cv[r]["mean"])]
+            for r in ("pooled", "familiarity") if r in cv]
+    rows += [[f"accuracy, {v} frames"] + [f3(cv["accuracy"][x][v]) for x in roles] + [DASH]
+             for v in ("familiar", "unfamiliar") if "accuracy" in cv]
+    return md(["calibration map", *(f"{x} (path CV)" for x in roles), "mean"], rows)
 
 
 @table("conditions")

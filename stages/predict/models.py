@@ -28,6 +28,7 @@ from stages.params import MLPParams, TreeModelParams
 
 PREDICTOR_SCHEMA = "caml.competency_predictor"
 PREDICTOR_VERSION = 1
+MIN_GROUP_ROWS = 20        # fewer rows of one familiarity verdict: that verdict gets the pooled map
 
 
 class Standardize(torch.nn.Module):
@@ -152,17 +153,38 @@ def _widths(hidden: Sequence[int]) -> tuple[int, ...]:
 @dataclass
 class Calibration:
     """A monotone map from the model's P(class 1) to a calibrated probability, as plain numbers:
-    isotonic = piecewise-linear knots (clipped outside), sigmoid (Platt) = a, b of 1/(1+exp(−(a·s+b)))."""
+    isotonic = piecewise-linear knots (clipped outside), sigmoid (Platt) = a, b of 1/(1+exp(−(a·s+b))).
+
+    By familiarity (``unfamiliar`` set): two maps, this one for the frames the familiarity verdict
+    calls familiar and ``unfamiliar`` for the rest. Under shift the same raw score means a lower
+    accuracy, and the verdict says which frames are shifted; one pooled map averages the two worlds
+    and is miscalibrated in both. Such a map needs each frame's verdict when it is applied."""
 
     method: str = "none"
     knots_x: list[float] = field(default_factory=list)
     knots_y: list[float] = field(default_factory=list)
     a: float = 1.0
     b: float = 0.0
+    unfamiliar: "Calibration | None" = None
+
+    def __post_init__(self) -> None:
+        if isinstance(self.unfamiliar, dict):          # read back from a predictor's JSON header
+            self.unfamiliar = Calibration(**self.unfamiliar)
 
     @classmethod
-    def fit(cls, method: str, score: np.ndarray, outcome: np.ndarray) -> "Calibration":
+    def fit(cls, method: str, score: np.ndarray, outcome: np.ndarray,
+            familiar: np.ndarray | None = None) -> "Calibration":
+        """One map on every row, or (``familiar`` given) one map per verdict; a verdict with fewer than
+        :data:`MIN_GROUP_ROWS` rows gets the pooled map."""
         score, outcome = np.asarray(score, float), np.asarray(outcome, float)
+        if familiar is not None:
+            familiar = np.asarray(familiar, bool)
+            if familiar.shape != score.shape:
+                raise ValueError(f"{familiar.shape[0]} familiarity verdicts for {score.shape[0]} scores")
+            pooled = cls.fit(method, score, outcome)
+            maps = [cls.fit(method, score[m], outcome[m]) if m.sum() >= MIN_GROUP_ROWS else pooled
+                    for m in (familiar, ~familiar)]
+            return cls(**{**vars(maps[0]), "unfamiliar": maps[1]})
         if method == "isotonic":
             iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(score, outcome)
             return cls("isotonic", iso.X_thresholds_.tolist(), iso.y_thresholds_.tolist())
@@ -171,13 +193,31 @@ class Calibration:
             return cls("sigmoid", a=float(lr.coef_[0, 0]), b=float(lr.intercept_[0]))
         raise ValueError(f"calibration must be 'isotonic' or 'sigmoid', got {method!r}")
 
-    def __call__(self, score) -> np.ndarray:
+    @property
+    def by_familiarity(self) -> bool:
+        return self.unfamiliar is not None
+
+    def __call__(self, score, familiar=None) -> np.ndarray:
         score = np.asarray(score, float)
+        if not self.by_familiarity:
+            return self._map(score)
+        if familiar is None:
+            raise ValueError("this calibration map is by familiarity: pass each frame's familiarity verdict")
+        familiar = np.broadcast_to(np.asarray(familiar, bool), score.shape)
+        return np.where(familiar, self._map(score), self.unfamiliar._map(score))
+
+    def _map(self, score: np.ndarray) -> np.ndarray:
         if self.method == "isotonic":
             return np.interp(score, self.knots_x, self.knots_y)
         if self.method == "sigmoid":
             return 1.0 / (1.0 + np.exp(-(self.a * score + self.b)))
         return score
+
+    def to_dict(self) -> dict:
+        """Plain numbers for a JSON header; a pooled map has no ``unfamiliar`` key (the header format
+        every pooled map was written in before maps by familiarity existed)."""
+        d = {k: v for k, v in vars(self).items() if k != "unfamiliar"}
+        return d if self.unfamiliar is None else {**d, "unfamiliar": self.unfamiliar.to_dict()}
 
 
 @dataclass
@@ -202,9 +242,10 @@ class Predictor:
         """Uncalibrated class probabilities (n, classes)."""
         return np.asarray(self.model.predict_proba(self.check(X)), dtype=np.float64)
 
-    def calibrated(self, X) -> np.ndarray:
-        """Calibrated P(classes[1]) of a binary predictor."""
-        return self.calibration(self.proba(X)[:, 1])
+    def calibrated(self, X, familiar=None) -> np.ndarray:
+        """Calibrated P(classes[1]) of a binary predictor (``familiar``: each row's familiarity verdict,
+        needed by a map that is by familiarity)."""
+        return self.calibration(self.proba(X)[:, 1], familiar)
 
     def predict(self, X) -> np.ndarray:
         return np.asarray(self.classes)[np.argmax(self.proba(X), axis=1)]
@@ -214,7 +255,7 @@ class Predictor:
         path = Path(path)
         header = {"schema": PREDICTOR_SCHEMA, "version": PREDICTOR_VERSION, "kind": self.kind,
                   "feature_names": list(self.feature_names), "classes": [_plain(c) for c in self.classes],
-                  "calibration": vars(self.calibration), "info": self.info, "model_file": path.name}
+                  "calibration": self.calibration.to_dict(), "info": self.info, "model_file": path.name}
         if self.kind == "mlp":
             artifacts.save_torch(self.model.state(), path)
         else:

@@ -336,3 +336,21 @@ def test_the_familiarity_verdict_makes_a_frame_with_similar_experiences_unfamili
     assert [flagged[j].to_dict() for j in others] == [base[j].to_dict() for j in others]
     with pytest.raises(ValueError, match="familiarity verdicts"):
         assess_batch(dataclasses.replace(ev, novelty_familiar=verdict[:-1]), model)
+
+
+def test_a_calibration_by_familiarity_maps_each_frame_with_its_own_verdict(model, train, frames):
+    """The analyzer's verdict (similar count and the familiarity score) picks the calibration map: the
+    familiar frames get the familiar map, the others the unfamiliar one (here a map 0.3 lower)."""
+    xp_train = perf_matrix(train, model.prior_accuracy)[450:]
+    raw = model.performance.proba(xp_train)[:, 1]
+    fam = Calibration.fit("isotonic", raw, train["correct"][450:])
+    by_fam = dataclasses.replace(fam, unfamiliar=dataclasses.replace(
+        fam, knots_y=list(np.clip(np.asarray(fam.knots_y) - 0.3, 0, 1))))
+    shifted = dataclasses.replace(model, performance=dataclasses.replace(model.performance, calibration=by_fam))
+    verdict = np.arange(40) % 3 != 0
+    got = assess_batch(dataclasses.replace(evidence(frames), novelty_familiar=verdict), shifted)
+    familiar = (frames["count"] >= TH.min_similar) & verdict
+    xp = perf_matrix(frames, model.prior_accuracy)
+    want = np.where(familiar, model.performance.calibrated(xp), by_fam.unfamiliar(model.performance.proba(xp)[:, 1]))
+    assert [a.familiar for a in got] == familiar.tolist() and 0 < familiar.sum() < 40
+    np.testing.assert_array_equal([a.expected_accuracy for a in got], want)

@@ -15,7 +15,7 @@ from stages.encode.interpreter import TopicExpression, topic_names
 from stages.predict import evaluation as ev
 from stages.predict.explain import gini_comparison
 from stages.predict.obstacles.assess import (CONTINUE, Assessment, CompetencyModel, FrameEvidence, Thresholds,
-                                             assess_batch)
+                                             assess_batch, familiar_verdict)
 from stages.predict.obstacles.failure import Baselines
 from stages.predict.obstacles.inputs import (ASSESSMENTS, MODELS, SHAP_VALUES, TOPIC_LABELS, Frames,
                                              assessments_schema, shap_schema)
@@ -28,8 +28,8 @@ MODEL_SUFFIX = {"hgb": ".joblib", "mlp": ".pt"}
 
 
 def familiar_frames(frames: Frames, min_similar: int) -> np.ndarray:
-    """Familiar: similar stored experiences (Eq. 21) and the familiarity score's verdict (encode_obstacles)."""
-    return (frames.column("similar_count") >= min_similar) & frames.column("familiar", bool)
+    """Each frame's familiarity verdict, as the online assessment gives it (:func:`familiar_verdict`)."""
+    return familiar_verdict(frames.column("similar_count"), frames.column("familiar", bool), min_similar)
 
 
 def choose_thresholds(expected: np.ndarray, correct: np.ndarray, familiar: np.ndarray, calib: np.ndarray,

@@ -180,6 +180,13 @@ def statements(a: dict, th: Thresholds) -> tuple[str, ...]:
     return tuple(out)
 
 
+def familiar_verdict(similar_count, novelty_familiar, min_similar: int) -> np.ndarray:
+    """The analyzer's familiarity verdict per frame: at least ``min_similar`` similar stored experiences
+    (Eq. 21) and the familiarity score's verdict (stages.encode.novelty). It also picks the frame's
+    calibration map where the performance predictor's map is by familiarity."""
+    return (np.asarray(similar_count) >= min_similar) & np.asarray(novelty_familiar, bool)
+
+
 def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
     """Assess every frame of ``ev`` (rows of its arrays) with ``model``."""
     if ev.encoder_version != model.encoder_version:
@@ -205,7 +212,9 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
     if unknown:
         raise ValueError(f"strategy ids {unknown} are unknown to the memory bank's strategies "
                          f"{sorted(model.strategy_names)}")
-    expected = model.performance.calibrated(xp)
+    th = model.thresholds
+    familiar = familiar_verdict(count, novel_ok, th.min_similar)
+    expected = model.performance.calibrated(xp, familiar)
     if model.strategy_explainer is None or model.performance_explainer is None:
         model.attach_explainers()
     shap_s = model.strategy_explainer.values(xs, s_idx)
@@ -213,12 +222,10 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
     expr_t = model.topic_stats.levels(topics)   # high / low for topics; the other features "typical"
     expr_s, expr_p = (np.hstack([expr_t, np.zeros((n, w - topics.shape[1]), np.int8)])
                       for w in (xs.shape[1], xp.shape[1]))
-    th = model.thresholds
     out = []
     for i in range(n):
-        familiar = bool(count[i] >= th.min_similar and novel_ok[i])
-        decision, reasons = decide(familiar, float(expected[i]), th)
-        a = {"familiar": familiar, "similar_count": int(count[i]),
+        decision, reasons = decide(bool(familiar[i]), float(expected[i]), th)
+        a = {"familiar": bool(familiar[i]), "similar_count": int(count[i]),
              "historical_accuracy": None if not np.isfinite(hist[i]) else float(hist[i]),
              "expected_accuracy": float(expected[i]), "suitable": bool(expected[i] >= th.min_expected_accuracy),
              "strategy": int(strategy[i]), "strategy_label": model.strategy_names[int(strategy[i])],

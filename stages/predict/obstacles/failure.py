@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 from sklearn.decomposition import PCA
 
+from stages import bootstrap
 from stages.predict import evaluation as ev
 from stages.predict import risk
 from stages.predict.confidnet import ConfidNet, true_class_probability
@@ -50,16 +51,21 @@ def practitioner_baselines(frames: Frames, fit: np.ndarray, b: BaselineScorePara
     return Baselines(np.maximum(p_blocked, 1 - p_blocked), trust, confid)
 
 
-def all_scores(frames: Frames, perf: PerformanceFit, base: Baselines) -> tuple[dict, dict]:
+def all_scores(frames: Frames, perf: PerformanceFit, base: Baselines, familiar: np.ndarray) -> tuple[dict, dict]:
     """Every score for ranking (raw: the models' honest scores, out-of-fold where a model was fitted on
-    the frame) and for calibration (the models' calibrated probabilities of those scores)."""
+    the frame) and for calibration (the models' calibrated probabilities of those scores, with each
+    frame's familiarity verdict ``familiar``)."""
     scores = {k: f.honest for k, f in perf.fits.items()}
-    probabilities = {k: perf.predictors[k].calibration(f.honest) for k, f in perf.fits.items()}
+    probabilities = {k: perf.predictors[k].calibration(f.honest, familiar) for k, f in perf.fits.items()}
     scores.update({"msp": base.msp, "trust_score": base.trust, "confidnet": base.confidnet,
                    "familiarity": frames.column("familiarity", np.float64),
                    "knn_familiarity": frames.column("knn", np.float64)})
     probabilities.update({"msp": base.msp, "confidnet": base.confidnet})
     return scores, probabilities
+
+
+def _ece(correct: np.ndarray, prob: np.ndarray) -> float:
+    return risk.expected_calibration_error(correct, np.clip(prob, 0, 1), 15)
 
 
 @dataclass
@@ -70,12 +76,21 @@ class FailureReport:
 
 
 def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, scores: dict, probabilities: dict,
-                   calib: np.ndarray, perf: PerformanceFit, pp: PerformancePredictorParams,
+                   calib: np.ndarray, familiar: np.ndarray, perf: PerformanceFit, pp: PerformancePredictorParams,
                    seed: int) -> FailureReport:
     """Failure detection of every score on holdout, test and both together (paired bootstrap
-    differences by path ``groups``), plus the chosen predictor's ECE with a map fitted on ``calib`` only."""
-    calibrate_only = Calibration.fit(pp.calibration, scores["competency"][calib], correct[calib])
+    differences by path ``groups``), plus the chosen predictor's ECE with each map that differs from
+    the deployed one in one thing: fitted on ``calib`` only (the same rule), and pooled (the calibration
+    roles, one map for every frame)."""
+    c, score = np.flatnonzero(calib), scores["competency"]
+    by_fam = perf.calibration_by == "familiarity"
+    ablations = {"ece_calibrate_only_map": Calibration.fit(pp.calibration, score[c], correct[c],
+                                                           familiar[c] if by_fam else None)}
+    if by_fam:
+        calib_rows = np.flatnonzero(np.isin(role, pp.calibration_roles))
+        ablations["ece_pooled_map"] = Calibration.fit(pp.calibration, score[calib_rows], correct[calib_rows])
     metrics = {"model": perf.kind, "features": perf.features, "source": perf.source, "calibration": pp.calibration,
+               "calibration_by": perf.calibration_by, "calibration_cv": perf.calibration_cv,
                "fitted_frames": perf.fits["competency"].rows, "choose_roles": list(pp.choose_roles),
                "calibration_roles": list(pp.calibration_roles), "unseen_roles": list(pp.unseen_roles),
                "choose_auroc": {".".join(c): ev.r4(v) for c, v in perf.choose_auroc.items()}}
@@ -84,8 +99,13 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
         m = np.isin(role, ("holdout", "test")) if name == "holdout_and_test" else role == name
         metrics[name] = ev.failure_scores(correct[m], {k: v[m] for k, v in scores.items()},
                                           {k: v[m] for k, v in probabilities.items()})
-        metrics[name]["competency"]["ece_calibrate_only_map"] = ev.r4(risk.expected_calibration_error(
-            correct[m], np.clip(calibrate_only(scores["competency"][m]), 0, 1), 15))
+        for key, cal in ablations.items():
+            metrics[name]["competency"][key] = ev.r4(risk.expected_calibration_error(
+                correct[m], np.clip(cal(score[m], familiar[m]), 0, 1), 15))
+        if by_fam:          # what the map per verdict buys, with its path-bootstrap interval
+            metrics[name]["competency_minus_pooled_map_ece"] = {**bootstrap.paired_difference(
+                _ece, correct[m], probabilities["competency"][m], ablations["ece_pooled_map"](score[m]), groups[m],
+                pp.bootstrap, seed=seed), "metric": "ece"}
         for other in ("msp", "competency_text", "confidnet"):
             for metric in ev.RANKING_METRICS:
                 key = f"competency_minus_{other}" + ("" if metric == "auroc" else f"_{metric}")

@@ -1,0 +1,136 @@
+"""The calibration map per familiarity verdict (:class:`stages.predict.models.Calibration` with
+``unfamiliar``) and its choice by path cross-validation (:mod:`stages.predict.calibration`), on a
+constructed shift: familiar frames are right with probability = score, unfamiliar ones 0.35 less."""
+import dataclasses
+import json
+
+import numpy as np
+import pytest
+from sklearn.isotonic import IsotonicRegression
+from sklearn.linear_model import LogisticRegression
+from sklearn.model_selection import GroupKFold
+
+from stages.predict import calibration, risk
+from stages.predict.models import MIN_GROUP_ROWS, Calibration, Predictor, header_path, make_model
+from stages.params import MLPParams, TreeModelParams
+
+SHIFT = 0.35
+
+
+def world(n: int, seed: int, verdict_tells: bool = True) -> dict:
+    """Scores, outcomes, verdicts, two roles (calibrate: mostly familiar; shift: mostly not) and 20-frame
+    paths. ``verdict_tells``: the verdict marks the frames whose accuracy is lower; else it is noise."""
+    rng = np.random.default_rng(seed)
+    score = rng.uniform(0.4, 1.0, n)
+    role = np.where(np.arange(n) < n // 2, "calibrate", "shift")
+    shifted = np.where(role == "calibrate", rng.uniform(size=n) < 0.05, rng.uniform(size=n) < 0.7)
+    correct = rng.uniform(size=n) < np.clip(score - SHIFT * shifted, 0, 1)
+    familiar = ~shifted if verdict_tells else rng.uniform(size=n) < 0.6
+    return {"score": score, "correct": correct, "familiar": familiar, "role": role, "groups": np.arange(n) // 20}
+
+
+def test_by_familiarity_is_one_map_per_verdict_as_the_library_fits_it():
+    d = world(4000, 0)
+    cal = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"])
+    assert cal.by_familiarity and not cal.unfamiliar.by_familiarity
+    grid = np.linspace(0.3, 1.0, 57)
+    for flag, m in ((True, d["familiar"]), (False, ~d["familiar"])):
+        iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(d["score"][m], d["correct"][m])
+        np.testing.assert_allclose(cal(grid, np.full(len(grid), flag)), iso.predict(grid), atol=1e-12)
+    # one verdict per row: rows pick their own map
+    mixed = np.arange(len(grid)) % 2 == 0
+    np.testing.assert_array_equal(cal(grid, mixed), np.where(mixed, cal(grid, True), cal(grid, False)))
+    # the maps learned the shift: at score 0.8 the unfamiliar frames' accuracy is ~0.35 lower
+    assert cal([0.8], [True])[0] - cal([0.8], [False])[0] == pytest.approx(SHIFT, abs=0.1)
+
+
+def test_sigmoid_by_familiarity_matches_logistic_regression_per_verdict():
+    d = world(3000, 1)
+    cal = Calibration.fit("sigmoid", d["score"], d["correct"], d["familiar"])
+    for sub, m in ((cal, d["familiar"]), (cal.unfamiliar, ~d["familiar"])):
+        lr = LogisticRegression(C=1e6).fit(d["score"][m][:, None], d["correct"][m].astype(int))
+        assert (sub.a, sub.b) == pytest.approx((lr.coef_[0, 0], lr.intercept_[0]), rel=1e-6)
+
+
+def test_a_map_by_familiarity_refuses_to_guess_the_verdict():
+    d = world(400, 2)
+    cal = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"])
+    with pytest.raises(ValueError, match="by familiarity: pass each frame's familiarity verdict"):
+        cal([0.5, 0.9])
+    pooled = Calibration.fit("isotonic", d["score"], d["correct"])
+    np.testing.assert_array_equal(pooled([0.5, 0.9], [True, False]), pooled([0.5, 0.9]))   # ignored
+    with pytest.raises(ValueError, match="3 familiarity verdicts for 400 scores"):
+        Calibration.fit("isotonic", d["score"], d["correct"], np.ones(3, bool))
+
+
+def test_a_verdict_with_too_few_rows_gets_the_pooled_map():
+    d = world(400, 3)
+    few = np.zeros(400, bool)
+    few[:MIN_GROUP_ROWS - 1] = True                 # familiar: too few rows for a map of their own
+    cal = Calibration.fit("isotonic", d["score"], d["correct"], few)
+    pooled = Calibration.fit("isotonic", d["score"], d["correct"])
+    assert dataclasses.replace(cal, unfamiliar=None) == pooled
+    assert cal.unfamiliar == Calibration.fit("isotonic", d["score"][~few], d["correct"][~few])
+
+
+def test_the_map_survives_the_predictors_json_header(tmp_path):
+    d = world(600, 4)
+    X = np.c_[d["score"], d["score"] ** 2]
+    model = make_model("hgb", TreeModelParams(max_iter=20), MLPParams(), 0).fit(X, d["correct"])
+    cal = Calibration.fit("isotonic", model.predict_proba(X)[:, 1], d["correct"], d["familiar"])
+    pred = Predictor("hgb", model, ["s", "s2"], [False, True], cal)
+    loaded = Predictor.load(pred.save(tmp_path / "perf.joblib"))
+    assert loaded.calibration == cal and isinstance(loaded.calibration.unfamiliar, Calibration)
+    np.testing.assert_array_equal(loaded.calibrated(X, d["familiar"]), pred.calibrated(X, d["familiar"]))
+    assert not np.array_equal(pred.calibrated(X, True), pred.calibrated(X, False))
+    # a pooled map's header keeps the format it always had: the same keys, no "unfamiliar"
+    pooled = Predictor("hgb", model, ["s", "s2"], [False, True], Calibration.fit("isotonic", d["score"], d["correct"]))
+    header = json.loads(header_path(pooled.save(tmp_path / "pooled.joblib")).read_text())
+    assert sorted(header["calibration"]) == ["a", "b", "knots_x", "knots_y", "method"]
+    assert Predictor.load(tmp_path / "pooled.joblib").calibration == pooled.calibration
+
+
+def test_cross_validated_ece_is_the_out_of_fold_ece_per_role():
+    d = world(1200, 5)
+    got = calibration.cross_validated_ece("familiarity", "isotonic", d["score"], d["correct"], d["familiar"],
+                                          d["role"], d["groups"], 4)
+    pred = np.empty(1200)
+    for tr, te in GroupKFold(n_splits=4).split(d["score"], groups=d["groups"]):
+        for flag in (True, False):
+            a, b = tr[d["familiar"][tr] == flag], te[d["familiar"][te] == flag]
+            iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(d["score"][a], d["correct"][a])
+            pred[b] = iso.predict(d["score"][b])
+    for r in ("calibrate", "shift"):
+        m = d["role"] == r
+        assert got[r] == pytest.approx(risk.expected_calibration_error(d["correct"][m], pred[m]), abs=1e-12)
+    assert got["mean"] == pytest.approx((got["calibrate"] + got["shift"]) / 2)
+    with pytest.raises(ValueError, match="calibration_by must be one of pooled, familiarity"):
+        calibration.cross_validated_ece("by_world", "isotonic", d["score"], d["correct"], d["familiar"],
+                                        d["role"], d["groups"], 4)
+
+
+def test_choose_takes_the_verdict_where_it_tells_the_worlds_apart_and_it_buys_nothing_where_it_is_noise():
+    d = world(4000, 6)
+    chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"],
+                                                    d["role"], d["groups"], 5)
+    assert chosen == "familiarity"
+    assert record["familiarity"]["mean"] < record["pooled"]["mean"] - 0.03
+    assert record["accuracy"]["shift"]["unfamiliar"] < record["accuracy"]["shift"]["familiar"] - 0.2
+    noise = world(4000, 6, verdict_tells=False)
+    _, record = calibration.choose_calibration("isotonic", noise["score"], noise["correct"], noise["familiar"],
+                                               noise["role"], noise["groups"], 5)
+    assert abs(record["familiarity"]["mean"] - record["pooled"]["mean"]) < 0.005, record
+
+
+def test_choose_keeps_the_pooled_map_on_a_tie():
+    d = world(1000, 8)
+    everyone = np.ones(1000, bool)       # one verdict for all: the per-verdict map is the pooled one
+    chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], everyone, d["role"],
+                                                    d["groups"], 5)
+    assert record["familiarity"]["mean"] == record["pooled"]["mean"] and chosen == "pooled"
+
+
+def test_choose_keeps_the_pooled_map_when_there_are_too_few_paths():
+    d = world(40, 7)
+    assert calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"], d["role"],
+                                          np.zeros(40, int), 5) == ("pooled", {})
