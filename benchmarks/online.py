@@ -114,16 +114,16 @@ def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: 
     sp = model.strategy.proba(xs)
     s_idx = np.argmax(sp, axis=1)
     strategy = int(np.asarray(model.strategy.classes)[s_idx][0])
-    expected = float(model.performance.calibrated(xp)[0])
+    th = model.thresholds
+    familiar = bool(assess.familiar_verdict(fam.similar_count, [novel_ok], th.min_similar)[0])
+    expected = float(model.performance.calibrated(xp, familiar)[0])
     t6 = time.perf_counter()
     shap_s = model.strategy_explainer.values(xs, s_idx)
     shap_p = model.performance_explainer.values(xp)
     t7 = time.perf_counter()
     expr_t = model.topic_stats.levels(topics)
     expr_s, expr_p = (np.hstack([expr_t, np.zeros((1, w - topics.shape[1]), np.int8)]) for w in (xs.shape[1], xp.shape[1]))
-    th = model.thresholds
     count, hist = int(fam.similar_count[0]), float(fam.historical_accuracy[0])
-    familiar = count >= th.min_similar and novel_ok
     decision, reasons = assess.decide(familiar, expected, th)
     d = {"familiar": familiar, "similar_count": count, "historical_accuracy": hist if np.isfinite(hist) else None,
          "expected_accuracy": expected, "suitable": expected >= th.min_expected_accuracy, "strategy": strategy,
