@@ -302,11 +302,16 @@ def test_pursuit_stages_end_to_end(tmp_path):
     # the captures need not grow: only that they changed is asserted)
 
 
-def test_full_pipeline_tiny(tmp_path):
-    """Plain ``dvc repro``: every stage of dvc.yaml runs with the merged tiny params."""
-    root = copy_repo(tmp_path / "repo")
-    params = write_tiny_params(root)
-    dvc(root, "repro", timeout=FULL_TIMEOUT_S)
+def test_full_pipeline_tiny(tiny_full_repo):
+    """Plain ``dvc repro``: every stage of dvc.yaml runs with the merged tiny params. The session's
+    obstacle chain ran first in the same repo (``tiny_obstacle_repo``): plain ``dvc repro`` keeps its
+    locked stages and runs every other one."""
+    root, out = tiny_full_repo.root, tiny_full_repo.stdout
+    params = yaml.safe_load((root / "params.yaml").read_text())
+    for s in ("simulate_obstacles", "train_obstacles", "predict_obstacles"):
+        assert f"Stage '{s}' didn't change, skipping" in out, out[-4000:]
+    for s in ("simulate_pursuit", "train_pursuit", "predict_pursuit"):
+        assert any(f"Running stage '{name}" in out for name in (s, f"{s}@")), f"{s} did not run:\n{out[-4000:]}"
     assert status(root) == {}, "pipeline not up to date after dvc repro"
     lock = yaml.safe_load((root / "dvc.lock").read_text())
     stages = yaml.safe_load((root / "dvc.yaml").read_text())["stages"]

@@ -1,33 +1,27 @@
 """The pursuit agent's page of the Competency UI in a real browser (headless Chromium, Selenium)
-against the real ``caml serve``: on a copy of the tiny pipeline with its pursuit stages run through
-predict_pursuit, the page's readout must be the API's for the same game, the replay GIF must load,
+against the real ``caml serve``: on the session's tiny full run (``tiny_full_repo``: every stage,
+the pursuit chain through predict_pursuit included), the page's readout must be the API's for the same game, the replay GIF must load,
 and an unknown game must give the API's 404 message. The last view is saved as a screenshot."""
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import httpx
 import pytest
 
 from tests.integration.serving import caml_serve
-from tests.integration.test_pipeline import dvc
 from tests.integration.test_ui_browser import UI_TIMEOUT_S, ui
 
 from selenium.webdriver.common.by import By  # noqa: E402
 from selenium.webdriver.support.ui import WebDriverWait  # noqa: E402
 
 pytestmark = pytest.mark.slow
-PURSUIT_CHAIN_TIMEOUT_S = 1200
 
 
 @pytest.fixture(scope="module")
-def pursuit_repo(tiny_obstacle_repo, tmp_path_factory) -> Path:
-    """A copy of the tiny obstacle repo (the service needs its artifacts) with the pursuit chain run."""
-    root = tmp_path_factory.mktemp("pursuit_ui") / "repo"
-    shutil.copytree(tiny_obstacle_repo, root, symlinks=True)
-    dvc(root, "repro", "predict_pursuit", timeout=PURSUIT_CHAIN_TIMEOUT_S)
-    return root
+def pursuit_repo(tiny_full_repo) -> Path:
+    """The session's tiny full run: the obstacle artifacts the service needs, and the pursuit chain."""
+    return tiny_full_repo.root
 
 
 @pytest.fixture(scope="module")
