@@ -134,3 +134,34 @@ def test_choose_keeps_the_pooled_map_when_there_are_too_few_paths():
     d = world(40, 7)
     assert calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"], d["role"],
                                           np.zeros(40, int), 5) == ("pooled", {})
+
+
+def test_the_stage_fits_and_chooses_its_calibration_on_the_calibration_roles_only():
+    """``fit_performance`` with every holdout and test frame's outcome and verdict scrambled: the same
+    maps, the same rule and the same cross-validated record (no report frame is read by them)."""
+    from stages.params import PerformancePredictorParams
+    from stages.predict.obstacles.performance_predictor import fit_performance
+
+    rng = np.random.default_rng(9)
+    n = 2400
+    role = np.array(["fit"] * 1200 + ["calibrate"] * 300 + ["shift"] * 300 + ["holdout"] * 300 + ["test"] * 300)
+    groups = np.arange(n) // 20
+    familiar = np.where(np.isin(role, ("shift", "test")), rng.uniform(size=n) < 0.3, rng.uniform(size=n) < 0.95)
+    x = rng.normal(size=(n, 3))
+    correct = rng.uniform(size=n) < 1 / (1 + np.exp(-(1.5 + x[:, 0] - 1.2 * ~familiar)))
+    x_sets = {f: np.c_[x, familiar] for f in ("topics", "topics_p_blocked", "topics_p_blocked_familiarity",
+                                              "topics_p_blocked_similarity")}
+    pp = PerformancePredictorParams(model="hgb", tree=TreeModelParams(max_iter=20), features="topics_p_blocked",
+                                    source="fit", calibration_by="auto")
+    calib = np.isin(role, pp.calibration_roles)
+
+    def run(correct, familiar):
+        return fit_performance(x_sets, correct, role == "fit", np.isin(role, pp.unseen_roles),
+                               np.isin(role, pp.choose_roles), calib, groups, familiar, role, pp, 0, None)
+
+    report = np.isin(role, ("holdout", "test"))
+    a = run(correct, familiar)
+    b = run(np.where(report, rng.uniform(size=n) < 0.5, correct), np.where(report, ~familiar, familiar))
+    assert a.calibration_by == b.calibration_by and a.calibration_cv == b.calibration_cv
+    assert set(a.calibration_cv["accuracy"]) == {"calibrate", "shift"}
+    assert all(a.predictors[k].calibration == b.predictors[k].calibration for k in a.predictors)

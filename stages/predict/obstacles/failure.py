@@ -100,8 +100,7 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
         metrics[name] = ev.failure_scores(correct[m], {k: v[m] for k, v in scores.items()},
                                           {k: v[m] for k, v in probabilities.items()})
         for key, cal in ablations.items():
-            metrics[name]["competency"][key] = ev.r4(risk.expected_calibration_error(
-                correct[m], np.clip(cal(score[m], familiar[m]), 0, 1), 15))
+            metrics[name]["competency"][key] = ev.r4(_ece(correct[m], cal(score[m], familiar[m])))
         if by_fam:          # what the map per verdict buys, with its path-bootstrap interval
             metrics[name]["competency_minus_pooled_map_ece"] = {**bootstrap.paired_difference(
                 _ece, correct[m], probabilities["competency"][m], ablations["ece_pooled_map"](score[m]), groups[m],
