@@ -27,8 +27,12 @@ $(VENV)/.installed: requirements.txt pyproject.toml scripts/install-system-deps.
 repro: setup
 	$(DVC) repro
 
+# The tests run on TEST_WORKERS pytest-xdist workers (the suite is mostly one process at a time, so
+# two workers use a 2-core machine's second core); worksteal balances the few long integration tests.
+TEST_WORKERS ?= 2
+
 test: setup
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q -n $(TEST_WORKERS) --dist worksteal --durations=15
 
 test-fast: setup
 	$(PY) -m pytest -q -m "not slow"
