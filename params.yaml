@@ -293,6 +293,7 @@ encode:
       false_alarm: 0.05
       windows: [1, 5, 10, 20]
       online_window: 10
+      window_aggregate: auto   # mean or KS over the window: chosen on the choose roles at online_window frames
       bootstrap: 1000       # paired path-bootstrap resamples: ours minus each baseline, with an interval
     interpreter:
       n_sigma: 2.0

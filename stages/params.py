@@ -857,6 +857,10 @@ class NoveltyParams:
                                                     "ever alarm (the window's)")
     windows: tuple[int, ...] = spec((1, 5, 10, 20), ge=1, doc="window lengths N (frames of a path so far)")
     online_window: int = spec(10, ge=1, doc="the window a stream's verdict uses (caml assess DIR)")
+    window_aggregate: str = spec("auto", choices=("auto", "mean", "ks"),
+                                 doc="how a window's familiarities aggregate: their mean, a one-sided KS "
+                                     "test against calibrate's, or the better of the two on the choose "
+                                     "roles at online_window frames (auto)")
     bootstrap: int = spec(1000, ge=0, doc="paired path-bootstrap resamples of ours minus each baseline on "
                                           "the headline report tasks (0: none)")
 

@@ -113,25 +113,77 @@ def _path_key(meta: pd.DataFrame) -> np.ndarray:
     return (meta["world"].astype(str) + "/" + meta["path"].astype(str)).to_numpy()
 
 
-def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int, ...], false_alarm: float) -> dict:
+def _window_sets(meta: pd.DataFrame) -> dict[str, np.ndarray]:
+    """The path sets windows are scored on: report roles and the choose roles (name -> frame mask).
+    A fault episode's frames are its faulty ones: its window starts at its knock."""
+    role = meta["role"].to_numpy()
+    fault = meta["fault"].to_numpy().astype(bool)
+    own = np.isin(meta["property"].to_numpy(), OWN_GROUND_PROPERTIES)
+    choose = choose_masks(meta)
+    return {"holdout": role == "holdout", "test": role == "test", "calibrate": role == "calibrate",
+            "test_own_ground": (role == "test") & own, "test_other_ground": (role == "test") & ~own,
+            "fault_holdout": (role == "fault_holdout") & fault,
+            "shift_objects": choose["shift_objects_vs_calibrate"][1],
+            "shift_condition": choose["shift_condition_vs_calibrate"][1],
+            "fault_calibrate": choose["fault_vs_calibrate"][1]}
+
+
+def _windows(familiarity: np.ndarray, meta: pd.DataFrame, n: int, names: tuple[str, ...]) -> dict[str, pd.DataFrame]:
+    """window.window_scores of each named set's paths; the KS reference is the calibrate frames (a
+    calibrate path's without its own frames)."""
+    sets, key, step = _window_sets(meta), _path_key(meta), meta["step"].to_numpy()
+    cal = sets["calibrate"]
+    out = {}
+    for name in names:
+        m = sets[name]
+        if m.any():
+            out[name] = window.window_scores(familiarity[m], key[m], step[m], n, familiarity[cal],
+                                             key[cal] if name == "calibrate" else None)
+    return out
+
+
+CHOOSE_WINDOW_SETS = ("shift_objects", "shift_condition", "fault_calibrate")
+
+
+def choose_window_aggregate(familiarity: np.ndarray, meta: pd.DataFrame, n: int) -> tuple[str, dict]:
+    """The window aggregate a stream's verdict uses, chosen on the choose roles only: calibrate paths'
+    first ``n`` frames against the shift world's paths (new objects; new objects under the new
+    condition) and the calibrate fault episodes' (window.choose_aggregate). Returns it and the table."""
+    if _calibrate_paths(meta) < 2:          # a KS window of calibrate needs another calibrate path to test against
+        return "mean", {}
+    w = _windows(familiarity, meta, n, ("calibrate",) + CHOOSE_WINDOW_SETS)
+    outs = [w[s] for s in CHOOSE_WINDOW_SETS if s in w]
+    if not outs:
+        return "mean", {}
+    return window.choose_aggregate(w["calibrate"], outs)
+
+
+def _calibrate_paths(meta: pd.DataFrame) -> int:
+    return int(len(np.unique(_path_key(meta)[meta["role"].to_numpy() == "calibrate"])))
+
+
+def _check_aggregate(meta: pd.DataFrame, aggregate: str) -> None:
+    if aggregate == "ks" and _calibrate_paths(meta) < 2:
+        raise ValueError("window aggregate 'ks' needs at least 2 calibrate paths (each calibrate path is tested "
+                         f"against the others), got {_calibrate_paths(meta)}: use window_aggregate mean or auto")
+
+
+def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int, ...], false_alarm: float,
+                  aggregate: str = "mean", detection_window: int | None = None) -> dict:
     """AUROC over paths of each path's first N frames (mean and KS), test paths and fault episodes
     against holdout paths, and the frames until detection at ``false_alarm`` of calibrate paths.
 
     A fault episode's window starts at its knock (its first faulty frame): the question is how fast
-    the break is seen. The KS reference is the calibrate frames' familiarity.
+    the break is seen. The KS reference is the calibrate frames' familiarity. The headline ``auroc``
+    and the detection use ``aggregate`` (the chosen one, :func:`choose_window_aggregate`); the
+    detection runs the window a stream's verdict uses (``detection_window``; default the longest size).
     """
-    role = meta["role"].to_numpy()
-    fault = meta["fault"].to_numpy().astype(bool)
-    key, step = _path_key(meta), meta["step"].to_numpy()
-    own = np.isin(meta["property"].to_numpy(), OWN_GROUND_PROPERTIES)
-    sets = {"holdout": role == "holdout", "test": role == "test", "calibrate": role == "calibrate",
-            "test_own_ground": (role == "test") & own, "test_other_ground": (role == "test") & ~own,
-            "fault_holdout": (role == "fault_holdout") & fault}
-    reference = familiarity[sets["calibrate"]]
+    _check_aggregate(meta, aggregate)
+    sets = _window_sets(meta)
     out: dict = {}
     for n in sizes:
-        w = {name: window.window_scores(familiarity[m], key[m], step[m], n, reference)
-             for name, m in sets.items() if m.any()}
+        w = _windows(familiarity, meta, n, ("holdout", "test", "test_own_ground", "test_other_ground",
+                                            "fault_holdout"))
         res = {}
         for task, out_set in (("test_vs_holdout", "test"), ("fault_vs_holdout", "fault_holdout"),
                               ("test_own_ground_vs_holdout", "test_own_ground"),
@@ -142,29 +194,49 @@ def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int,
                     a, b = w["holdout"][agg].to_numpy(), w[out_set][agg].to_numpy()
                     y = np.r_[np.ones(len(a)), np.zeros(len(b))]
                     res[task][agg] = float(roc_auc_score(y, np.r_[a, b]))
-                # the headline key (familiarity_window.n<N>.test_vs_holdout.auroc): the mean
-                res[task]["auroc"] = res[task]["mean"]
+                # the headline key (familiarity_window.n<N>.test_vs_holdout.auroc): the chosen aggregate
+                res[task]["auroc"] = res[task][aggregate]
                 res[task]["paths_in"], res[task]["paths_out"] = int(len(w["holdout"])), int(len(w[out_set]))
         out[f"n{n}"] = res
-    n_det = max(sizes)
-    runs = {name: window.running_mean(familiarity[m], key[m], step[m], n_det) for name, m in sets.items() if m.any()}
-    if "calibrate" in runs:
-        out["detection"] = {"window": n_det, "false_alarm": false_alarm}
-        for name in ("test", "test_own_ground", "test_other_ground", "fault_holdout"):
-            if name in runs:
-                out["detection"][name] = window.detection_delay(runs["calibrate"], runs[name], false_alarm,
-                                                                runs.get("holdout"))
+    n_det = detection_window or max(sizes)
+    if sets["calibrate"].any():
+        # both aggregates' delays, the chosen one as the headline: KS needs a few frames before its
+        # p-value can fall far, the mean alarms at once on a frame far out (the trade-off, in numbers)
+        by = {agg: _detection(familiarity, meta, sets, n_det, agg, false_alarm) for agg in window.AGGREGATES
+              if agg != "ks" or _calibrate_paths(meta) >= 2}
+        out["detection"] = by[aggregate]
+        out["detection_by_aggregate"] = by
     return out
 
 
-def stream_threshold(familiarity: np.ndarray, meta: pd.DataFrame, n: int, false_alarm: float) -> float:
-    """The running-mean threshold a stream of frames is judged by (``caml assess DIR``): the one at
-    which ``false_alarm`` of the calibrate paths ever alarm over a window of ``n`` frames."""
-    cal = meta["role"].to_numpy() == "calibrate"
-    if not cal.any():
+def _detection(familiarity: np.ndarray, meta: pd.DataFrame, sets: dict, n: int, aggregate: str,
+               false_alarm: float) -> dict:
+    runs = {name: _running(familiarity, meta, sets, name, n, aggregate)
+            for name in ("calibrate", "holdout", "test", "test_own_ground", "test_other_ground", "fault_holdout")
+            if sets[name].any()}
+    out = {"window": n, "false_alarm": false_alarm, "aggregate": aggregate}
+    for name in ("test", "test_own_ground", "test_other_ground", "fault_holdout"):
+        if name in runs:
+            out[name] = window.detection_delay(runs["calibrate"], runs[name], false_alarm, runs.get("holdout"))
+    return out
+
+
+def _running(familiarity: np.ndarray, meta: pd.DataFrame, sets: dict, name: str, n: int, aggregate: str) -> pd.DataFrame:
+    key, step, cal = _path_key(meta), meta["step"].to_numpy(), sets["calibrate"]
+    m = sets[name]
+    return window.running_scores(familiarity[m], key[m], step[m], n, aggregate, familiarity[cal],
+                                 key[cal] if name == "calibrate" else None)
+
+
+def stream_threshold(familiarity: np.ndarray, meta: pd.DataFrame, n: int, false_alarm: float,
+                     aggregate: str = "mean") -> float:
+    """The threshold a stream of frames is judged by (``caml assess DIR``): the one at which
+    ``false_alarm`` of the calibrate paths ever alarm over a window of ``n`` frames, by ``aggregate``."""
+    _check_aggregate(meta, aggregate)
+    sets = _window_sets(meta)
+    if not sets["calibrate"].any():
         return float("-inf")
-    run = window.running_mean(familiarity[cal], _path_key(meta)[cal], meta["step"].to_numpy()[cal], n)
-    return window.alarm_threshold(run, false_alarm)
+    return window.alarm_threshold(_running(familiarity, meta, sets, "calibrate", n, aggregate), false_alarm)
 
 
 def ablation_table(model, p: dict[str, np.ndarray], meta: pd.DataFrame,

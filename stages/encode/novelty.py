@@ -236,7 +236,8 @@ class NoveltyModel:
     encoder_version: str = ""                         # the experience encoder whose words and topics it reads
     familiarity_reference: np.ndarray = field(default_factory=lambda: np.zeros(0))  # sorted calibrate familiarity
     ingest_reference: np.ndarray = field(default_factory=lambda: np.zeros(0))       # sorted calibrate NN distances
-    window: int = 10                                  # a stream's verdict: mean familiarity of its last frames
+    window: int = 10                                  # a stream's verdict: its last frames' familiarity,
+    window_aggregate: str = "mean"                    # ... aggregated so (stages.encode.window.AGGREGATES):
     window_threshold: float = float("-inf")           # ... unfamiliar environment below this
 
     FORMAT = "caml.novelty_model/1"

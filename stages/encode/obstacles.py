@@ -124,9 +124,14 @@ def main() -> None:
     artifacts.write({c: lift[c].to_numpy() for c in lift.columns}, TOPIC_LABELS, LIFT_SCHEMA, to_dict(params))
     recovery = experience.property_recovery(layout, meta["property"].to_numpy(), role, params.seed, encoder.blocks)
     familiarity = fam.frame["familiarity"].to_numpy()
-    windows = report.window_report(familiarity, meta, params.novelty.windows, params.novelty.false_alarm)
-    stream = report.stream_threshold(familiarity, meta, params.novelty.online_window, params.novelty.false_alarm)
-    fam.novelty.window, fam.novelty.window_threshold = params.novelty.online_window, stream
+    nv = params.novelty
+    aggregate, aggregate_table = ((nv.window_aggregate, {}) if nv.window_aggregate != "auto"
+                                  else report.choose_window_aggregate(familiarity, meta, nv.online_window))
+    windows = report.window_report(familiarity, meta, nv.windows, nv.false_alarm, aggregate, nv.online_window)
+    windows["aggregate"] = {"chosen": aggregate, "frames": nv.online_window, "choose_auroc": aggregate_table,
+                            "chosen_on": ["calibrate", *report.CHOOSE_WINDOW_SETS] if aggregate_table else []}
+    stream = report.stream_threshold(familiarity, meta, nv.online_window, nv.false_alarm, aggregate)
+    fam.novelty.window, fam.novelty.window_aggregate, fam.novelty.window_threshold = nv.online_window, aggregate, stream
     fam.novelty.save(NOVELTY)
     _plots(consec, grid, fam, meta, lift, names, expr, params)
     bank_bytes = bank_path.stat().st_size / max(1, int(fit.sum()))

@@ -9,6 +9,12 @@ verdict says so) is aggregated two ways:
   frames' (Rabanser et al. 2019, "Failing Loudly"), one-sided (the window less familiar), scored as
   log p (higher = more familiar).
 
+Which one a stream's verdict uses is chosen on the choose roles (:func:`choose_aggregate`). When the
+frames scored are themselves the KS reference's (calibrate paths, which set the alarm threshold and
+sit on the in-distribution side of the choice), each path is tested against the reference without its
+own frames (``reference_path``): a window tested against itself would look more familiar than any
+new in-distribution path.
+
 Pure and domain-agnostic: scores, path keys and steps in; per-path window scores out.
 """
 from __future__ import annotations
@@ -46,29 +52,90 @@ def ks_log_p(values: np.ndarray, reference: np.ndarray) -> float:
     return float(np.log(max(res.pvalue, 1e-300)))
 
 
-def window_scores(score, path, step, n: int, reference: np.ndarray) -> pd.DataFrame:
-    """Per path, its first-``n``-frames window scored by each of :data:`AGGREGATES` (higher = familiar)."""
+def aggregate(values: np.ndarray, name: str, reference: np.ndarray | None = None) -> float:
+    """One window's score by the aggregate ``name`` (:data:`AGGREGATES`; ``ks`` needs ``reference``)."""
+    if name == "mean":
+        return float(np.mean(values))
+    if name == "ks":
+        if reference is None or not len(reference):
+            raise ValueError("window aggregate 'ks' needs the reference familiarities (calibrate frames)")
+        return ks_log_p(values, reference)
+    raise ValueError(f"unknown window aggregate {name!r} (one of {', '.join(AGGREGATES)})")
+
+
+class _References:
+    """The KS reference of each path: all of ``reference``, or without the path's own frames."""
+
+    def __init__(self, reference, reference_path=None) -> None:
+        self.ref = np.asarray(reference, np.float64)
+        self.path = None if reference_path is None else np.asarray(reference_path)
+        if self.path is not None and len(self.path) != len(self.ref):
+            raise ValueError(f"window: {len(self.ref)} reference scores but {len(self.path)} reference paths")
+        self._cache: dict = {}
+
+    def of(self, path) -> np.ndarray:
+        if self.path is None:
+            return self.ref
+        if path not in self._cache:
+            self._cache[path] = self.ref[self.path != path]
+        return self._cache[path]
+
+
+def window_scores(score, path, step, n: int, reference: np.ndarray, reference_path=None) -> pd.DataFrame:
+    """Per path, its first-``n``-frames window scored by each of :data:`AGGREGATES` (higher = familiar).
+    ``reference_path``: the path of each reference frame, when the scored paths are among them."""
     w = first_frames(score, path, step, n)
-    ref = np.asarray(reference, np.float64)
-    w["ks"] = [ks_log_p(v, ref) for v in w["values"]]
+    refs = _References(reference, reference_path)
+    w["ks"] = [ks_log_p(v, refs.of(p)) for p, v in zip(w.index, w["values"])]
     return w
 
 
-def running_mean(score, path, step, n: int) -> pd.DataFrame:
-    """The mean familiarity of each path's last ``n`` frames at every step (``partial`` while fewer
-    than n frames have been seen), rows in (path, step) order."""
+def running_scores(score, path, step, n: int, name: str = "mean", reference: np.ndarray | None = None,
+                   reference_path=None) -> pd.DataFrame:
+    """The aggregate ``name`` of each path's last ``n`` frames at every step (``window_score``;
+    ``partial`` while fewer than n frames have been seen), rows in (path, step) order."""
     d = _ordered(score, path, step)
     g = d.groupby("path", sort=False)["score"]
-    d["window_mean"] = g.transform(lambda s: s.rolling(n, min_periods=1).mean())
+    if name == "mean":
+        d["window_score"] = g.transform(lambda s: s.rolling(n, min_periods=1).mean())
+    else:
+        refs = _References(np.zeros(0) if reference is None else reference, reference_path)
+        values = d["score"].to_numpy()
+        out = np.empty(len(d))
+        start = 0
+        for p, size in d.groupby("path", sort=False).size().items():
+            ref = refs.of(p)
+            for i in range(start, start + size):
+                out[i] = aggregate(values[max(start, i + 1 - n): i + 1], name, ref)
+            start += size
+        d["window_score"] = out
     d["frames"] = g.cumcount() + 1
     d["partial"] = d["frames"] < n
     return d.reset_index(drop=True)
 
 
 def alarm_threshold(run_in: pd.DataFrame, false_alarm: float) -> float:
-    """τ such that ``false_alarm`` of the in-distribution paths' running means ever fall below it:
-    the quantile of each path's lowest running mean."""
-    return float(np.quantile(run_in.groupby("path")["window_mean"].min().to_numpy(), false_alarm))
+    """τ such that ``false_alarm`` of the in-distribution paths' running scores ever fall below it:
+    the quantile of each path's lowest running score."""
+    return float(np.quantile(run_in.groupby("path")["window_score"].min().to_numpy(), false_alarm))
+
+
+def choose_aggregate(w_in: pd.DataFrame, w_out: list[pd.DataFrame], candidates: tuple[str, ...] = AGGREGATES
+                     ) -> tuple[str, dict]:
+    """The aggregate whose windows best tell the in-distribution paths (``w_in``, :func:`window_scores`
+    of calibrate paths) from each out-of-distribution set's (``w_out``): the highest mean AUROC over
+    the sets (ties: the earlier candidate). Returns it and each candidate's mean AUROC."""
+    from sklearn.metrics import roc_auc_score
+
+    if not w_out:
+        raise ValueError("choose_aggregate: no out-of-distribution window set to choose on")
+    table = {}
+    for name in candidates:
+        a = w_in[name].to_numpy()
+        table[name] = float(np.mean([roc_auc_score(np.r_[np.ones(len(a)), np.zeros(len(o))],
+                                                   np.r_[a, o[name].to_numpy()]) for o in w_out]))
+    best = max(candidates, key=lambda c: (table[c], -candidates.index(c)))
+    return best, table
 
 
 def detection_delay(run_in: pd.DataFrame, run_out: pd.DataFrame, false_alarm: float,
@@ -76,14 +143,14 @@ def detection_delay(run_in: pd.DataFrame, run_out: pd.DataFrame, false_alarm: fl
     """Frames until a shifted path is flagged, at a threshold that lets ``false_alarm`` of the
     in-distribution paths (``run_in``, e.g. calibrate) ever alarm.
 
-    The threshold τ is the ``false_alarm`` quantile of each in-path's lowest running mean; an out-path
-    is detected at its first frame whose running mean < τ. ``run_check`` (e.g. holdout paths) reports
+    The threshold τ is the ``false_alarm`` quantile of each in-path's lowest running score
+    (:func:`running_scores`); an out-path is detected at its first frame whose running score < τ. ``run_check`` (e.g. holdout paths) reports
     the false-alarm share actually met. Returns τ, the median frames to detection over out-paths (a
     path never detected counts as never: the median is None when over half are never detected), the
     share detected, and the check's false-alarm share.
     """
     tau = alarm_threshold(run_in, false_alarm)
-    alarms = run_out[run_out["window_mean"] < tau]
+    alarms = run_out[run_out["window_score"] < tau]
     first = alarms.groupby("path")["frames"].min()
     n_out = run_out["path"].nunique()
     delays = np.full(n_out, np.inf)
@@ -92,19 +159,22 @@ def detection_delay(run_in: pd.DataFrame, run_out: pd.DataFrame, false_alarm: fl
     out = {"threshold": tau, "median_frames_to_detection": None if not np.isfinite(median) else median,
            "detected_share": float(len(first) / max(1, n_out)), "paths": int(n_out)}
     if run_check is not None:
-        check_low = run_check.groupby("path")["window_mean"].min()
+        check_low = run_check.groupby("path")["window_score"].min()
         out["false_alarm_share_check"] = float((check_low < tau).mean())
     return out
 
 
 class StreamWindow:
-    """The running mean of a live stream's last ``n`` familiarities (:func:`running_mean`, one frame
-    at a time) and its verdict against ``threshold`` (:func:`alarm_threshold` of calibrate paths)."""
+    """A live stream's window (:func:`running_scores`, one frame at a time): the aggregate of its last
+    ``n`` familiarities and its verdict against ``threshold`` (:func:`alarm_threshold` of calibrate
+    paths). ``reference``: the calibrate familiarities, for the ``ks`` aggregate."""
 
-    def __init__(self, n: int, threshold: float) -> None:
+    def __init__(self, n: int, threshold: float, name: str = "mean", reference: np.ndarray | None = None) -> None:
         if n < 1:
             raise ValueError(f"window length must be ≥ 1, got {n}")
-        self.n, self.threshold = int(n), float(threshold)
+        aggregate(np.zeros(1), name, reference)                 # an unknown name or a missing reference: now
+        self.n, self.threshold, self.name = int(n), float(threshold), name
+        self.reference = None if reference is None else np.asarray(reference, np.float64)
         self._last: list[float] = []
 
     def update(self, familiarity: float) -> dict:
@@ -112,6 +182,7 @@ class StreamWindow:
         if not np.isfinite(familiarity):
             raise ValueError(f"familiarity must be finite, got {familiarity!r}")
         self._last = (self._last + [float(familiarity)])[-self.n:]
-        mean = float(np.mean(self._last))
-        return {"frames": len(self._last), "partial": len(self._last) < self.n, "mean_familiarity": mean,
-                "verdict": "familiar environment" if mean >= self.threshold else "unfamiliar environment"}
+        score = aggregate(np.asarray(self._last), self.name, self.reference)
+        return {"frames": len(self._last), "partial": len(self._last) < self.n,
+                "mean_familiarity": float(np.mean(self._last)), "aggregate": self.name, "score": score,
+                "verdict": "familiar environment" if score >= self.threshold else "unfamiliar environment"}

@@ -282,8 +282,11 @@ class OnlineAssessor:
         return out, embedding
 
     def stream_window(self) -> "window.StreamWindow":
-        """A new stream's window (its length and threshold chosen by encode_obstacles on calibrate paths)."""
-        return window.StreamWindow(self.novelty.window, self.novelty.window_threshold)
+        """A new stream's window (its length, aggregate and threshold chosen by encode_obstacles; the KS
+        aggregate's reference is the calibrate frames' familiarity)."""
+        nv = self.novelty
+        return window.StreamWindow(nv.window, nv.window_threshold, nv.window_aggregate,
+                                   nv.familiarity_reference if nv.familiarity_reference.size else None)
 
     def ingest(self, image: np.ndarray, correct: bool, note: str = "") -> int:
         """Add an assessed frame with its true outcome to the memory bank (the store); returns its id.

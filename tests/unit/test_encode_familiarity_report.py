@@ -1,6 +1,7 @@
 """The familiarity report: which frames each task compares; no report task reads a choose role."""
 import numpy as np
 import pandas as pd
+import pytest
 
 from stages.encode import familiarity_report as report
 from stages.record.roles import CHOOSE_ROLES, REPORT_ROLES
@@ -47,6 +48,29 @@ def test_detection_and_window_report_on_a_score_that_separates_worlds():
     assert w["n3"]["test_vs_holdout"]["auroc"] == 1.0 and w["n3"]["test_vs_holdout"]["paths_out"] == 2
     assert w["detection"]["test"]["median_frames_to_detection"] == 1.0
     assert report.stream_threshold(fam, meta, 3, 0.05) <= fam[meta["role"] == "calibrate"].min() + 1e-12
+    # one calibrate path: no other calibrate path to KS-test it against
+    assert report.choose_window_aggregate(fam, meta, 3) == ("mean", {})
+    with pytest.raises(ValueError, match="at least 2 calibrate paths"):
+        report.window_report(fam, meta, (3,), 0.05, "ks")
+
+
+def test_the_window_aggregate_is_chosen_on_the_choose_roles_only_and_heads_the_report():
+    meta = pd.concat([_meta()] * 4, ignore_index=True)
+    meta["path"] = np.arange(len(meta)) // 3                           # 4 paths per role
+    rng = np.random.default_rng(2)
+    role = meta["role"].to_numpy()
+    fam = np.where(np.isin(role, ["holdout", "calibrate"]), 0.0, -1.0) + rng.normal(0, 0.8, len(meta))
+    best, table = report.choose_window_aggregate(fam, meta, 3)
+    assert best in ("mean", "ks") and set(table) == {"mean", "ks"}
+    scrambled = fam.copy()
+    rep = np.isin(role, list(REPORT_ROLES))
+    scrambled[rep] = rng.permutation(scrambled[rep]) * 5 - 3           # any report frame, any score
+    assert report.choose_window_aggregate(scrambled, meta, 3) == (best, table)
+    for agg in ("mean", "ks"):
+        w = report.window_report(fam, meta, (3,), 0.05, agg)
+        assert w["n3"]["test_vs_holdout"]["auroc"] == w["n3"]["test_vs_holdout"][agg]
+        assert w["detection"]["aggregate"] == agg
+        assert np.isfinite(report.stream_threshold(fam, meta, 3, 0.05, agg))
 
 
 def test_ablation_removes_exactly_one_chosen_channel_at_a_time():

@@ -36,9 +36,9 @@ def test_running_mean_and_detection_delay():
     score = np.array([0, 0, 0, 0, -0.5, 0, 0, 0, 0, 0, -9, -9], float)
     path = np.repeat(["in1", "in2", "out"], 4)
     step = np.tile(np.arange(4), 3)
-    run = window.running_mean(score, path, step, 2)
+    run = window.running_scores(score, path, step, 2)
     out = run[run["path"] == "out"]
-    assert out["window_mean"].tolist() == [0, 0, -4.5, -9]
+    assert out["window_score"].tolist() == [0, 0, -4.5, -9]
     assert out["partial"].tolist() == [True, False, False, False]
     d = window.detection_delay(run[run["path"] != "out"], out, 0.0, run[run["path"] != "out"])
     # τ = the lowest in-path running mean (-0.5, in2's partial first window): the out path is first
@@ -52,11 +52,55 @@ def test_running_mean_and_detection_delay():
 def test_stream_window_is_the_running_mean_one_frame_at_a_time():
     rng = np.random.default_rng(3)
     score = rng.normal(size=30)
-    run = window.running_mean(score, np.zeros(30, int), np.arange(30), 7)
+    run = window.running_scores(score, np.zeros(30, int), np.arange(30), 7)
     stream = window.StreamWindow(7, threshold=-0.2)
     verdicts = [stream.update(s) for s in score]
-    np.testing.assert_allclose([v["mean_familiarity"] for v in verdicts], run["window_mean"])
+    np.testing.assert_allclose([v["mean_familiarity"] for v in verdicts], run["window_score"])
+    np.testing.assert_allclose([v["score"] for v in verdicts], run["window_score"])
     assert [v["partial"] for v in verdicts] == run["partial"].tolist()
-    assert all((v["verdict"] == "familiar environment") == (v["mean_familiarity"] >= -0.2) for v in verdicts)
+    assert all((v["verdict"] == "familiar environment") == (v["score"] >= -0.2) for v in verdicts)
     with pytest.raises(ValueError, match="finite"):
         stream.update(float("nan"))
+
+
+def test_running_ks_is_the_ks_of_each_steps_last_frames_and_the_stream_gives_the_same():
+    rng = np.random.default_rng(5)
+    ref = rng.normal(size=300)
+    score = np.r_[rng.normal(size=12), rng.normal(-1.5, 1, size=12)]
+    path, step = np.repeat(["a", "b"], 12), np.tile(np.arange(12), 2)
+    run = window.running_scores(score, path, step, 4, "ks", ref)
+    b = run[run["path"] == "b"]["window_score"].to_numpy()
+    expect = [window.ks_log_p(score[12:][max(0, i - 3): i + 1], ref) for i in range(12)]
+    np.testing.assert_allclose(b, expect)
+    stream = window.StreamWindow(4, threshold=-3.0, name="ks", reference=ref)
+    np.testing.assert_allclose([stream.update(s)["score"] for s in score[12:]], expect)
+    assert run[run["path"] == "a"]["window_score"].min() > b.min()          # the shifted path scores lower
+    with pytest.raises(ValueError, match="needs the reference"):
+        window.StreamWindow(4, 0.0, name="ks")
+    with pytest.raises(ValueError, match="unknown window aggregate"):
+        window.StreamWindow(4, 0.0, name="median")
+
+
+def test_a_path_among_the_references_is_tested_without_its_own_frames():
+    rng = np.random.default_rng(1)
+    ref_path = np.repeat(["p", "q", "r"], 20)
+    ref = rng.normal(size=60)
+    ref[:20] -= 3.0                                     # path p: an odd in-distribution path
+    w = window.window_scores(ref, ref_path, np.tile(np.arange(20), 3), 5, ref, ref_path)
+    first5 = ref[:5]
+    assert w.loc["p", "ks"] == pytest.approx(window.ks_log_p(first5, ref[20:]))
+    # against a reference that holds p itself, p would look more familiar than it is
+    assert window.ks_log_p(first5, ref) > w.loc["p", "ks"]
+    run = window.running_scores(ref, ref_path, np.tile(np.arange(20), 3), 5, "ks", ref, ref_path)
+    assert run.loc[run["path"] == "p", "window_score"].iloc[4] == pytest.approx(w.loc["p", "ks"])
+
+
+def test_choose_aggregate_takes_the_one_that_separates_the_sets_best():
+    w_in = pd.DataFrame({"mean": [0.0, 0.1, 0.2, 0.3], "ks": [0.0, 0.1, 0.2, 0.3]})
+    mixed = pd.DataFrame({"mean": [0.15, 0.25, -1.0], "ks": [-1.0, -2.0, -3.0]})   # ks separates it, mean not
+    best, table = window.choose_aggregate(w_in, [mixed])
+    assert best == "ks" and table["ks"] == 1.0 and table["mean"] < 1.0
+    tie = pd.DataFrame({"mean": [-1.0], "ks": [-1.0]})
+    assert window.choose_aggregate(w_in, [tie])[0] == "mean"                         # a tie: the first
+    with pytest.raises(ValueError, match="no out-of-distribution"):
+        window.choose_aggregate(w_in, [])
