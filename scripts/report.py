@@ -481,14 +481,23 @@ def familiarity_window(src: Sources) -> str:
                          for t in tasks]
             for key in sorted((k for k in win if re.fullmatch(r"n\d+", k)), key=lambda k: int(k[1:]))]
     out = md(["first N frames of a path"] + [f"{t} (mean / KS)" for t in tasks], rows)
+    chosen = win.get("aggregate", {"chosen": "mean"})
+    if chosen.get("choose_auroc"):
+        out += (f"\n\nChosen on the choose roles (calibrate paths' first {chosen['frames']} frames against the "
+                "shift world's and the calibrate fault episodes', mean AUROC): "
+                + ", ".join(f"{a} {f3(v)}" for a, v in chosen["choose_auroc"].items())
+                + f" → **{chosen['chosen']}**, the headline and the stream's verdict.")
+    by = win.get("detection_by_aggregate", {win["detection"].get("aggregate", "mean"): win["detection"]})
     det = win["detection"]
-    drows = [[name, n(d["paths"]), n(d["median_frames_to_detection"]), pct(d["detected_share"]),
+    drows = [[agg, name, n(d["paths"]), n(d["median_frames_to_detection"]), pct(d["detected_share"]),
               pct(d["false_alarm_share_check"])]
-             for name in ("test", "test_other_ground", "test_own_ground", "fault_holdout") if name in det
-             for d in [det[name]]]
-    return (out + f"\n\nDetection by a running mean over the window, threshold at {pct(det['false_alarm'], 0)} of "
-            "calibrate paths ever alarming:\n\n"
-            + md(["paths of", "paths", "median frames to detection", "detected", "holdout paths that alarm"], drows))
+             for agg, dd in by.items()
+             for name in ("test", "test_other_ground", "test_own_ground", "fault_holdout") if name in dd
+             for d in [dd[name]]]
+    return (out + f"\n\nDetection over a running window of {det['window']} frames (the stream's), threshold at "
+            f"{pct(det['false_alarm'], 0)} of calibrate paths ever alarming:\n\n"
+            + md(["window aggregate", "paths of", "paths", "median frames to detection", "detected",
+                  "holdout paths that alarm"], drows))
 
 
 @table("familiarity_ablation")
@@ -559,7 +568,7 @@ def online_throughput(src: Sources) -> str:
 # Targets are the issues' stated goals (constants, not results); the measured side is read.
 FAMILIARITY_TARGETS = (("test world vs holdout, per frame", ("familiarity", "test_vs_holdout"), 0.90),
                        ("train-world faults vs holdout, per frame", ("familiarity", "fault_vs_holdout"), 0.99),
-                       ("test world vs holdout, first 10 frames (mean)", ("familiarity_window", "n10"), 0.99))
+                       ("test world vs holdout, first 10 frames (chosen aggregate)", ("familiarity_window", "n10"), 0.99))
 
 
 @table("familiarity_targets")
@@ -568,7 +577,7 @@ def familiarity_targets(src: Sources) -> str:
     rows = []
     for label, (section, key), target in FAMILIARITY_TARGETS:
         v = e[section][key]["familiarity"]["auroc"] if section == "familiarity" else e[section][key][
-            "test_vs_holdout"]["mean"]
+            "test_vs_holdout"]["auroc"]
         rows.append([label, f3(v), f"≥ {target:.2f}", "met" if v >= target else "missed"])
     return md(["AUROC", "measured", "target", ""], rows)
 
