@@ -416,7 +416,7 @@ predict:
         weight_decay: 1.0e-4
         dropout: 0.1
       calibration: isotonic
-      calibration_by: auto                  # one map, or one per familiarity verdict (chosen by path CV)
+      calibration_by: auto                  # one map, one per familiarity verdict or per tier (chosen by path CV)
       features: auto                        # topics + p(blocked) (the text), or + the familiarity score
       choose_roles: [shift]                 # source, kind and features are chosen on the validation shift ...
       calibration_roles: [calibrate, shift] # ... and the calibration map fitted here

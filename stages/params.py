@@ -976,9 +976,10 @@ class PerformancePredictorParams:
     mlp: MLPParams = spec(MLPParams(), doc="MLP")
     calibration: str = spec("isotonic", choices=("isotonic", "sigmoid"),
                             doc="calibration map fitted on the calibration split (isotonic or Platt)")
-    calibration_by: str = spec("auto", choices=("auto", "pooled", "familiarity"),
-                               doc="one map for every frame (pooled) or one per familiarity verdict; auto: "
-                                   "the lower mean ECE over the calibration roles, cross-validated by path")
+    calibration_by: str = spec("auto", choices=("auto", "pooled", "familiarity", "familiarity_tiers"),
+                               doc="one map for every frame (pooled), one per familiarity verdict, or one per "
+                                   "tier (the familiar frames split at their median familiarity score); auto: "
+                                   "the lowest mean ECE over the calibration roles, cross-validated by path")
     features: str = spec("auto", choices=("auto", "topics_p_blocked", "topics_p_blocked_familiarity"),
                          doc="topics + p(blocked) (the text) or with the familiarity score too; auto: the "
                              "higher failure AUROC on the choose roles")

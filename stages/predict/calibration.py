@@ -1,6 +1,7 @@
-"""How the performance predictor's calibration map is fitted: one map for every frame (``pooled``) or
-one per familiarity verdict (``familiarity``, :class:`stages.predict.models.Calibration`), chosen by
-the expected calibration error cross-validated by path on the calibration rows.
+"""How the performance predictor's calibration map is fitted: one map for every frame (``pooled``), one
+per familiarity verdict (``familiarity``), or one per familiarity tier (``familiarity_tiers``: the
+familiar frames split once more at their median familiarity score; :class:`stages.predict.models.Calibration`),
+chosen by the expected calibration error cross-validated by path on the calibration rows.
 
 Under shift the same raw score means a lower accuracy (the classifier's accuracy per role and
 verdict is in the record, ``metrics/predict_obstacles.json`` at ``performance.calibration_cv``). A
@@ -8,7 +9,7 @@ pooled map fitted on both worlds averages them; a map per verdict
 can follow each, if the verdict separates them. Which holds is measured, not assumed: each path fold's
 rows get the map fitted on the other folds' rows, and the rule with the lower mean ECE over the roles
 (each role's ECE, then their mean, so the larger role does not outvote the other) is chosen; a tie
-keeps the pooled map.
+keeps the simpler map (the earlier of :data:`RULES`).
 
 Domain-agnostic: scores, outcomes, verdicts, role labels and path groups in.
 """
@@ -23,18 +24,25 @@ from stages.predict import risk
 from stages.predict.models import Calibration
 
 log = logging.getLogger(__name__)
-RULES = ("pooled", "familiarity")
+RULES = ("pooled", "familiarity", "familiarity_tiers")
+
+
+def fit_rule(rule: str, method: str, score: np.ndarray, correct: np.ndarray, familiar: np.ndarray,
+             familiarity: np.ndarray) -> Calibration:
+    """The calibration map of ``rule`` fitted on these rows."""
+    if rule not in RULES:
+        raise ValueError(f"calibration_by must be one of {', '.join(RULES)}, got {rule!r}")
+    return Calibration.fit(method, score, correct, None if rule == "pooled" else familiar,
+                           familiarity if rule == "familiarity_tiers" else None)
 
 
 def cross_validated_ece(rule: str, method: str, score: np.ndarray, correct: np.ndarray, familiar: np.ndarray,
-                        role: np.ndarray, groups: np.ndarray, folds: int) -> dict[str, float]:
+                        familiarity: np.ndarray, role: np.ndarray, groups: np.ndarray, folds: int) -> dict[str, float]:
     """Per role, the ECE of out-of-fold calibrated scores (path folds), and their mean (``mean``)."""
-    if rule not in RULES:
-        raise ValueError(f"calibration_by must be one of {', '.join(RULES)}, got {rule!r}")
     pred = np.empty(len(score))
     for train, held in GroupKFold(n_splits=folds).split(score, groups=groups):
-        cal = Calibration.fit(method, score[train], correct[train], familiar[train] if rule == "familiarity" else None)
-        pred[held] = cal(score[held], familiar[held])
+        cal = fit_rule(rule, method, score[train], correct[train], familiar[train], familiarity[train])
+        pred[held] = cal(score[held], familiar[held], familiarity[held])
     out = {str(r): risk.expected_calibration_error(correct[role == r], np.clip(pred[role == r], 0, 1))
            for r in np.unique(role)}
     out["mean"] = float(np.mean(list(out.values())))
@@ -42,19 +50,21 @@ def cross_validated_ece(rule: str, method: str, score: np.ndarray, correct: np.n
 
 
 def choose_calibration(method: str, score: np.ndarray, correct: np.ndarray, familiar: np.ndarray,
-                       role: np.ndarray, groups: np.ndarray, folds: int) -> tuple[str, dict]:
-    """The rule with the lower cross-validated mean ECE (pooled on a tie, or where the rows hold fewer
-    than two paths), and the record: each rule's ECEs and the accuracy per role and verdict. Every
-    argument holds the calibration rows only."""
+                       familiarity: np.ndarray, role: np.ndarray, groups: np.ndarray, folds: int) -> tuple[str, dict]:
+    """The rule with the lowest cross-validated mean ECE (the earlier rule on a tie; pooled where the
+    rows hold fewer than two paths), and the record: each rule's ECEs and the accuracy per role and
+    verdict. Every argument holds the calibration rows only."""
     score, correct = np.asarray(score, np.float64), np.asarray(correct, bool)
     familiar, role, groups = np.asarray(familiar, bool), np.asarray(role), np.asarray(groups)
+    familiarity = np.asarray(familiarity, np.float64)
     folds = min(folds, len(np.unique(groups)))
     if folds < 2:
         log.warning("calibration: %d path(s) in the calibration rows, too few to cross-validate: pooled",
                     len(np.unique(groups)))
         return "pooled", {}
-    record = {rule: {k: round(v, 4) for k, v in cross_validated_ece(rule, method, score, correct, familiar, role,
-                                                                    groups, folds).items()} for rule in RULES}
+    record = {rule: {k: round(v, 4) for k, v in cross_validated_ece(rule, method, score, correct, familiar,
+                                                                    familiarity, role, groups, folds).items()}
+              for rule in RULES}
     record["accuracy"] = {str(r): {v: None if not m.any() else round(float(correct[m].mean()), 4)
                                    for v, m in (("familiar", (role == r) & familiar),
                                                 ("unfamiliar", (role == r) & ~familiar))}

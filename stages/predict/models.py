@@ -158,7 +158,12 @@ class Calibration:
     By familiarity (``unfamiliar`` set): two maps, this one for the frames the familiarity verdict
     calls familiar and ``unfamiliar`` for the rest. Under shift the same raw score means a lower
     accuracy, and the verdict says which frames are shifted; one pooled map averages the two worlds
-    and is miscalibrated in both. Such a map needs each frame's verdict when it is applied."""
+    and is miscalibrated in both. Such a map needs each frame's verdict when it is applied.
+
+    By familiarity tiers (``low_familiar`` set as well): the familiar frames split once more at
+    ``familiarity_cut`` (the median familiarity score of the familiar rows it was fitted on), those
+    below it mapped by ``low_familiar``: a frame that only just passes the verdict is nearer the
+    shifted world than a typical one. Such a map needs each frame's familiarity score too."""
 
     method: str = "none"
     knots_x: list[float] = field(default_factory=list)
@@ -166,15 +171,19 @@ class Calibration:
     a: float = 1.0
     b: float = 0.0
     unfamiliar: "Calibration | None" = None
+    low_familiar: "Calibration | None" = None
+    familiarity_cut: float | None = None
 
     def __post_init__(self) -> None:
-        if isinstance(self.unfamiliar, dict):          # read back from a predictor's JSON header
-            self.unfamiliar = Calibration(**self.unfamiliar)
+        for name in ("unfamiliar", "low_familiar"):    # read back from a predictor's JSON header
+            if isinstance(getattr(self, name), dict):
+                setattr(self, name, Calibration(**getattr(self, name)))
 
     @classmethod
     def fit(cls, method: str, score: np.ndarray, outcome: np.ndarray,
-            familiar: np.ndarray | None = None) -> "Calibration":
-        """One map on every row, or (``familiar`` given) one map per verdict; a verdict with fewer than
+            familiar: np.ndarray | None = None, familiarity: np.ndarray | None = None) -> "Calibration":
+        """One map on every row; (``familiar`` given) one map per verdict; (``familiarity`` too) the
+        familiar rows split at their median familiarity score, a map each. A group with fewer than
         :data:`MIN_GROUP_ROWS` rows gets the pooled map."""
         score, outcome = np.asarray(score, float), np.asarray(outcome, float)
         if familiar is not None:
@@ -182,9 +191,19 @@ class Calibration:
             if familiar.shape != score.shape:
                 raise ValueError(f"{familiar.shape[0]} familiarity verdicts for {score.shape[0]} scores")
             pooled = cls.fit(method, score, outcome)
-            maps = [cls.fit(method, score[m], outcome[m]) if m.sum() >= MIN_GROUP_ROWS else pooled
-                    for m in (familiar, ~familiar)]
-            return cls(**{**vars(maps[0]), "unfamiliar": maps[1]})
+            if familiarity is None:
+                groups = (familiar, ~familiar)
+                cut = None
+            else:
+                familiarity = np.asarray(familiarity, float)
+                if familiarity.shape != score.shape or not np.isfinite(familiarity).all():
+                    raise ValueError(f"familiarity scores: {familiarity.shape[0]} for {score.shape[0]} scores, "
+                                     "every one finite")
+                cut = float(np.median(familiarity[familiar])) if familiar.any() else 0.0
+                groups = (familiar & (familiarity >= cut), ~familiar, familiar & (familiarity < cut))
+            maps = [cls.fit(method, score[m], outcome[m]) if m.sum() >= MIN_GROUP_ROWS else pooled for m in groups]
+            extra = {} if cut is None else {"low_familiar": maps[2], "familiarity_cut": cut}
+            return cls(**{**vars(maps[0]), "unfamiliar": maps[1], **extra})
         if method == "isotonic":
             iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(score, outcome)
             return cls("isotonic", iso.X_thresholds_.tolist(), iso.y_thresholds_.tolist())
@@ -197,14 +216,24 @@ class Calibration:
     def by_familiarity(self) -> bool:
         return self.unfamiliar is not None
 
-    def __call__(self, score, familiar=None) -> np.ndarray:
+    @property
+    def by_tiers(self) -> bool:
+        return self.low_familiar is not None
+
+    def __call__(self, score, familiar=None, familiarity=None) -> np.ndarray:
         score = np.asarray(score, float)
         if not self.by_familiarity:
             return self._map(score)
         if familiar is None:
             raise ValueError("this calibration map is by familiarity: pass each frame's familiarity verdict")
         familiar = np.broadcast_to(np.asarray(familiar, bool), score.shape)
-        return np.where(familiar, self._map(score), self.unfamiliar._map(score))
+        out = np.where(familiar, self._map(score), self.unfamiliar._map(score))
+        if not self.by_tiers:
+            return out
+        if familiarity is None:
+            raise ValueError("this calibration map is by familiarity tiers: pass each frame's familiarity score")
+        low = familiar & (np.broadcast_to(np.asarray(familiarity, float), score.shape) < self.familiarity_cut)
+        return np.where(low, self.low_familiar._map(score), out)
 
     def _map(self, score: np.ndarray) -> np.ndarray:
         if self.method == "isotonic":
@@ -214,10 +243,15 @@ class Calibration:
         return score
 
     def to_dict(self) -> dict:
-        """Plain numbers for a JSON header; a pooled map has no ``unfamiliar`` key (the header format
-        every pooled map was written in before maps by familiarity existed)."""
-        d = {k: v for k, v in vars(self).items() if k != "unfamiliar"}
-        return d if self.unfamiliar is None else {**d, "unfamiliar": self.unfamiliar.to_dict()}
+        """Plain numbers for a JSON header; a pooled map has no ``unfamiliar`` key, a map by verdict no
+        ``low_familiar`` / ``familiarity_cut`` keys (the header formats written before those existed)."""
+        nested = ("unfamiliar", "low_familiar", "familiarity_cut")
+        d = {k: v for k, v in vars(self).items() if k not in nested}
+        if self.unfamiliar is not None:
+            d["unfamiliar"] = self.unfamiliar.to_dict()
+        if self.low_familiar is not None:
+            d["low_familiar"], d["familiarity_cut"] = self.low_familiar.to_dict(), self.familiarity_cut
+        return d
 
 
 @dataclass
@@ -242,10 +276,10 @@ class Predictor:
         """Uncalibrated class probabilities (n, classes)."""
         return np.asarray(self.model.predict_proba(self.check(X)), dtype=np.float64)
 
-    def calibrated(self, X, familiar=None) -> np.ndarray:
+    def calibrated(self, X, familiar=None, familiarity=None) -> np.ndarray:
         """Calibrated P(classes[1]) of a binary predictor (``familiar``: each row's familiarity verdict,
-        needed by a map that is by familiarity)."""
-        return self.calibration(self.proba(X)[:, 1], familiar)
+        needed by a map that is by familiarity; ``familiarity``: its score, by a map by tiers)."""
+        return self.calibration(self.proba(X)[:, 1], familiar, familiarity)
 
     def predict(self, X) -> np.ndarray:
         return np.asarray(self.classes)[np.argmax(self.proba(X), axis=1)]

@@ -1,6 +1,8 @@
 """The calibration map per familiarity verdict (:class:`stages.predict.models.Calibration` with
-``unfamiliar``) and its choice by path cross-validation (:mod:`stages.predict.calibration`), on a
-constructed shift: familiar frames are right with probability = score, unfamiliar ones 0.35 less."""
+``unfamiliar``) or per familiarity tier (``low_familiar`` too) and its choice by path cross-validation
+(:mod:`stages.predict.calibration`), on a constructed shift: familiar frames are right with probability
+= score, unfamiliar ones 0.35 less (and, with ``tier_drop``, familiar ones under the median familiarity
+score that much less)."""
 import dataclasses
 import json
 
@@ -17,16 +19,21 @@ from stages.params import MLPParams, TreeModelParams
 SHIFT = 0.35
 
 
-def world(n: int, seed: int, verdict_tells: bool = True) -> dict:
-    """Scores, outcomes, verdicts, two roles (calibrate: mostly familiar; shift: mostly not) and 20-frame
-    paths. ``verdict_tells``: the verdict marks the frames whose accuracy is lower; else it is noise."""
+def world(n: int, seed: int, verdict_tells: bool = True, tier_drop: float = 0.0) -> dict:
+    """Scores, outcomes, verdicts, familiarity scores (uniform), two roles (calibrate: mostly familiar;
+    shift: mostly not) and 20-frame paths. ``verdict_tells``: the verdict marks the frames whose
+    accuracy is lower; else it is noise. ``tier_drop``: how much less often a familiar frame whose
+    familiarity score is under 0.5 is right."""
     rng = np.random.default_rng(seed)
     score = rng.uniform(0.4, 1.0, n)
     role = np.where(np.arange(n) < n // 2, "calibrate", "shift")
     shifted = np.where(role == "calibrate", rng.uniform(size=n) < 0.05, rng.uniform(size=n) < 0.7)
-    correct = rng.uniform(size=n) < np.clip(score - SHIFT * shifted, 0, 1)
+    familiarity = rng.uniform(size=n)
     familiar = ~shifted if verdict_tells else rng.uniform(size=n) < 0.6
-    return {"score": score, "correct": correct, "familiar": familiar, "role": role, "groups": np.arange(n) // 20}
+    drop = SHIFT * shifted + tier_drop * (familiar & (familiarity < 0.5))
+    correct = rng.uniform(size=n) < np.clip(score - drop, 0, 1)
+    return {"score": score, "correct": correct, "familiar": familiar, "familiarity": familiarity, "role": role,
+            "groups": np.arange(n) // 20}
 
 
 def test_by_familiarity_is_one_map_per_verdict_as_the_library_fits_it():
@@ -93,7 +100,7 @@ def test_the_map_survives_the_predictors_json_header(tmp_path):
 def test_cross_validated_ece_is_the_out_of_fold_ece_per_role():
     d = world(1200, 5)
     got = calibration.cross_validated_ece("familiarity", "isotonic", d["score"], d["correct"], d["familiar"],
-                                          d["role"], d["groups"], 4)
+                                          d["familiarity"], d["role"], d["groups"], 4)
     pred = np.empty(1200)
     for tr, te in GroupKFold(n_splits=4).split(d["score"], groups=d["groups"]):
         for flag in (True, False):
@@ -104,36 +111,39 @@ def test_cross_validated_ece_is_the_out_of_fold_ece_per_role():
         m = d["role"] == r
         assert got[r] == pytest.approx(risk.expected_calibration_error(d["correct"][m], pred[m]), abs=1e-12)
     assert got["mean"] == pytest.approx((got["calibrate"] + got["shift"]) / 2)
-    with pytest.raises(ValueError, match="calibration_by must be one of pooled, familiarity"):
+    with pytest.raises(ValueError, match="calibration_by must be one of pooled, familiarity, familiarity_tiers"):
         calibration.cross_validated_ece("by_world", "isotonic", d["score"], d["correct"], d["familiar"],
-                                        d["role"], d["groups"], 4)
+                                        d["familiarity"], d["role"], d["groups"], 4)
 
 
 def test_choose_takes_the_verdict_where_it_tells_the_worlds_apart_and_it_buys_nothing_where_it_is_noise():
     d = world(4000, 6)
     chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"],
-                                                    d["role"], d["groups"], 5)
-    assert chosen == "familiarity"
+                                                    d["familiarity"], d["role"], d["groups"], 5)
+    assert chosen == "familiarity"                     # the tiers split on noise: they cost, not buy
+    assert record["familiarity_tiers"]["mean"] > record["familiarity"]["mean"]
     assert record["familiarity"]["mean"] < record["pooled"]["mean"] - 0.03
     assert record["accuracy"]["shift"]["unfamiliar"] < record["accuracy"]["shift"]["familiar"] - 0.2
     noise = world(4000, 6, verdict_tells=False)
     _, record = calibration.choose_calibration("isotonic", noise["score"], noise["correct"], noise["familiar"],
-                                               noise["role"], noise["groups"], 5)
+                                               noise["familiarity"], noise["role"], noise["groups"], 5)
     assert abs(record["familiarity"]["mean"] - record["pooled"]["mean"]) < 0.005, record
 
 
 def test_choose_keeps_the_pooled_map_on_a_tie():
     d = world(1000, 8)
-    everyone = np.ones(1000, bool)       # one verdict for all: the per-verdict map is the pooled one
-    chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], everyone, d["role"],
+    everyone = np.ones(1000, bool)       # one verdict for all: the per-verdict map is the pooled one,
+    same = np.zeros(1000)                # one score for all: no frame is under the median, no low tier
+    chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], everyone, same, d["role"],
                                                     d["groups"], 5)
-    assert record["familiarity"]["mean"] == record["pooled"]["mean"] and chosen == "pooled"
+    assert record["familiarity"]["mean"] == record["familiarity_tiers"]["mean"] == record["pooled"]["mean"]
+    assert chosen == "pooled"
 
 
 def test_choose_keeps_the_pooled_map_when_there_are_too_few_paths():
     d = world(40, 7)
-    assert calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"], d["role"],
-                                          np.zeros(40, int), 5) == ("pooled", {})
+    assert calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"], d["familiarity"],
+                                          d["role"], np.zeros(40, int), 5) == ("pooled", {})
 
 
 def test_the_stage_fits_and_chooses_its_calibration_on_the_calibration_roles_only():
@@ -147,6 +157,7 @@ def test_the_stage_fits_and_chooses_its_calibration_on_the_calibration_roles_onl
     role = np.array(["fit"] * 1200 + ["calibrate"] * 300 + ["shift"] * 300 + ["holdout"] * 300 + ["test"] * 300)
     groups = np.arange(n) // 20
     familiar = np.where(np.isin(role, ("shift", "test")), rng.uniform(size=n) < 0.3, rng.uniform(size=n) < 0.95)
+    familiarity = rng.normal(size=n)
     x = rng.normal(size=(n, 3))
     correct = rng.uniform(size=n) < 1 / (1 + np.exp(-(1.5 + x[:, 0] - 1.2 * ~familiar)))
     x_sets = {f: np.c_[x, familiar] for f in ("topics", "topics_p_blocked", "topics_p_blocked_familiarity",
@@ -155,13 +166,57 @@ def test_the_stage_fits_and_chooses_its_calibration_on_the_calibration_roles_onl
                                     source="fit", calibration_by="auto")
     calib = np.isin(role, pp.calibration_roles)
 
-    def run(correct, familiar):
+    def run(correct, familiar, familiarity):
         return fit_performance(x_sets, correct, role == "fit", np.isin(role, pp.unseen_roles),
-                               np.isin(role, pp.choose_roles), calib, groups, familiar, role, pp, 0, None)
+                               np.isin(role, pp.choose_roles), calib, groups, familiar, familiarity, role, pp, 0,
+                               None)
 
     report = np.isin(role, ("holdout", "test"))
-    a = run(correct, familiar)
-    b = run(np.where(report, rng.uniform(size=n) < 0.5, correct), np.where(report, ~familiar, familiar))
+    a = run(correct, familiar, familiarity)
+    b = run(np.where(report, rng.uniform(size=n) < 0.5, correct), np.where(report, ~familiar, familiar),
+            np.where(report, rng.normal(size=n) * 10, familiarity))
     assert a.calibration_by == b.calibration_by and a.calibration_cv == b.calibration_cv
     assert set(a.calibration_cv["accuracy"]) == {"calibrate", "shift"}
     assert all(a.predictors[k].calibration == b.predictors[k].calibration for k in a.predictors)
+
+
+def test_tiers_split_the_familiar_frames_at_their_median_score_each_as_the_library_fits_it():
+    d = world(4000, 10, tier_drop=0.25)
+    cal = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], d["familiarity"])
+    assert cal.by_tiers and cal.familiarity_cut == pytest.approx(np.median(d["familiarity"][d["familiar"]]))
+    grid = np.linspace(0.3, 1.0, 57)
+    low = d["familiar"] & (d["familiarity"] < cal.familiarity_cut)
+    for familiar, score, m in ((True, 0.9, d["familiar"] & ~low), (True, 0.1, low), (False, 0.9, ~d["familiar"])):
+        iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(d["score"][m], d["correct"][m])
+        np.testing.assert_allclose(cal(grid, np.full(len(grid), familiar), np.full(len(grid), score)),
+                                   iso.predict(grid), atol=1e-12)
+    # the low tier learned its drop; a frame that only just passes the verdict is mapped lower
+    assert cal([0.8], [True], [0.9])[0] - cal([0.8], [True], [0.1])[0] == pytest.approx(0.25, abs=0.1)
+    with pytest.raises(ValueError, match="by familiarity tiers: pass each frame's familiarity score"):
+        cal([0.5], [True])
+    with pytest.raises(ValueError, match="every one finite"):
+        Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], np.full(4000, np.nan))
+
+
+def test_choose_takes_the_tiers_where_the_score_tells_the_familiar_frames_apart(tmp_path):
+    d = world(4000, 11, tier_drop=0.25)
+    chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"],
+                                                    d["familiarity"], d["role"], d["groups"], 5)
+    assert chosen == "familiarity_tiers"
+    assert record["familiarity_tiers"]["mean"] < record["familiarity"]["mean"] < record["pooled"]["mean"]
+    # the tiers survive the predictor's JSON header
+    X = np.c_[d["score"], d["score"] ** 2]
+    model = make_model("hgb", TreeModelParams(max_iter=20), MLPParams(), 0).fit(X, d["correct"])
+    cal = calibration.fit_rule("familiarity_tiers", "isotonic", model.predict_proba(X)[:, 1], d["correct"],
+                               d["familiar"], d["familiarity"])
+    pred = Predictor("hgb", model, ["s", "s2"], [False, True], cal)
+    loaded = Predictor.load(pred.save(tmp_path / "perf.joblib"))
+    assert loaded.calibration == cal and isinstance(loaded.calibration.low_familiar, Calibration)
+    np.testing.assert_array_equal(loaded.calibrated(X, d["familiar"], d["familiarity"]),
+                                  pred.calibrated(X, d["familiar"], d["familiarity"]))
+    # a map by verdict keeps its header format: no tier keys
+    verdict = Predictor("hgb", model, ["s", "s2"], [False, True],
+                        calibration.fit_rule("familiarity", "isotonic", d["score"], d["correct"], d["familiar"],
+                                             d["familiarity"]))
+    header = json.loads(header_path(verdict.save(tmp_path / "verdict.joblib")).read_text())
+    assert sorted(header["calibration"]) == ["a", "b", "knots_x", "knots_y", "method", "unfamiliar"]

@@ -62,16 +62,18 @@ def main() -> None:
         x_sets = performance_predictor.feature_sets(frames, prior_accuracy)
         groups = (frames.table["world"].astype(str) + "/" + frames.table["path"].astype(str)).to_numpy()
         familiar = analyzer.familiar_frames(frames, params.analyzer.min_similar)
+        familiarity = frames.column("familiarity", np.float64)
         with timed(timings, "performance_fit_s"):
             perf = performance_predictor.fit_performance(
                 x_sets, correct, fit, pool=np.isin(role, pp.unseen_roles), choose=np.isin(role, pp.choose_roles),
-                calib=np.isin(role, pp.calibration_roles), groups=groups, familiar=familiar, role=role, pp=pp,
+                calib=np.isin(role, pp.calibration_roles), groups=groups, familiar=familiar,
+                familiarity=familiarity, role=role, pp=pp,
                 seed=params.seed, encoder_version=encoder_version)
         x_perf = x_sets[perf.features]
         base = failure.practitioner_baselines(frames, fit, params.baselines, params.seed, timings)
         scores, probabilities = failure.all_scores(frames, perf, base, familiar)
-        fail = failure.failure_report(correct, role, groups, scores, probabilities, cal, familiar, perf, pp,
-                                      params.seed)
+        fail = failure.failure_report(correct, role, groups, scores, probabilities, cal, familiar, familiarity,
+                                      perf, pp, params.seed)
 
         thresholds, ltt = analyzer.choose_thresholds(probabilities["competency"], correct, familiar, cal,
                                                      params.analyzer)
@@ -82,9 +84,9 @@ def main() -> None:
         with timed(timings, "assess_all_s"):
             assessed = analyzer.assess_frames(frames, model, encoder_version)
         timings["assess_ms_per_frame"] = 1000 * timings["assess_all_s"] / len(assessed)
-        expected = perf.predictors["competency"].calibrated(x_perf, familiar)
+        expected = perf.predictors["competency"].calibrated(x_perf, familiar, familiarity)
         expected_sim = perf.predictors["competency_similarity"].calibrated(x_sets["topics_p_blocked_similarity"],
-                                                                           familiar)
+                                                                           familiar, familiarity)
         analyzer.write_assessments(frames, assessed, s, expected, expected_sim, base, familiar, params)
         with timed(timings, "gini_s"):
             conditions = analyzer.conditions_metrics(frames, assessed, model, s, x_perf, fit, report,

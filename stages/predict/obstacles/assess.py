@@ -36,7 +36,8 @@ class FrameEvidence:
     encoder_version: str                    # the encoder that produced the topics
     novelty_familiar: np.ndarray | bool | None = None  # the familiarity score's verdict (stages.encode.novelty);
                                                        # None: no verdict, the similar count alone decides
-    familiarity: np.ndarray | float | None = None      # the familiarity score itself (a predictor's feature)
+    familiarity: np.ndarray | float | None = None      # the familiarity score itself (a predictor's feature,
+                                                       # and the tier of a calibration map by tiers)
 
 
 @dataclass(frozen=True)
@@ -214,7 +215,8 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
                          f"{sorted(model.strategy_names)}")
     th = model.thresholds
     familiar = familiar_verdict(count, novel_ok, th.min_similar)
-    expected = model.performance.calibrated(xp, familiar)
+    fam_score = None if ev.familiarity is None else np.asarray(ev.familiarity, np.float64).reshape(-1)
+    expected = model.performance.calibrated(xp, familiar, fam_score)
     if model.strategy_explainer is None or model.performance_explainer is None:
         model.attach_explainers()
     shap_s = model.strategy_explainer.values(xs, s_idx)

@@ -11,6 +11,7 @@ import pandas as pd
 from sklearn.decomposition import PCA
 
 from stages import bootstrap
+from stages.predict import calibration
 from stages.predict import evaluation as ev
 from stages.predict import risk
 from stages.predict.confidnet import ConfidNet, true_class_probability
@@ -56,7 +57,8 @@ def all_scores(frames: Frames, perf: PerformanceFit, base: Baselines, familiar: 
     the frame) and for calibration (the models' calibrated probabilities of those scores, with each
     frame's familiarity verdict ``familiar``)."""
     scores = {k: f.honest for k, f in perf.fits.items()}
-    probabilities = {k: perf.predictors[k].calibration(f.honest, familiar) for k, f in perf.fits.items()}
+    familiarity = frames.column("familiarity", np.float64)
+    probabilities = {k: perf.predictors[k].calibration(f.honest, familiar, familiarity) for k, f in perf.fits.items()}
     scores.update({"msp": base.msp, "trust_score": base.trust, "confidnet": base.confidnet,
                    "familiarity": frames.column("familiarity", np.float64),
                    "knn_familiarity": frames.column("knn", np.float64)})
@@ -76,19 +78,23 @@ class FailureReport:
 
 
 def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, scores: dict, probabilities: dict,
-                   calib: np.ndarray, familiar: np.ndarray, perf: PerformanceFit, pp: PerformancePredictorParams,
-                   seed: int) -> FailureReport:
+                   calib: np.ndarray, familiar: np.ndarray, familiarity: np.ndarray, perf: PerformanceFit,
+                   pp: PerformancePredictorParams, seed: int) -> FailureReport:
     """Failure detection of every score on holdout, test and both together (paired bootstrap
     differences by path ``groups``), plus the chosen predictor's ECE with each map that differs from
     the deployed one in one thing: fitted on ``calib`` only (the same rule), and pooled (the calibration
     roles, one map for every frame)."""
     c, score = np.flatnonzero(calib), scores["competency"]
-    by_fam = perf.calibration_by == "familiarity"
-    ablations = {"ece_calibrate_only_map": Calibration.fit(pp.calibration, score[c], correct[c],
-                                                           familiar[c] if by_fam else None)}
+    by_fam = perf.calibration_by != "pooled"
+    ablations = {"ece_calibrate_only_map": calibration.fit_rule(perf.calibration_by, pp.calibration, score[c],
+                                                                correct[c], familiar[c], familiarity[c])}
+    calib_rows = np.flatnonzero(np.isin(role, pp.calibration_roles))
     if by_fam:
-        calib_rows = np.flatnonzero(np.isin(role, pp.calibration_roles))
         ablations["ece_pooled_map"] = Calibration.fit(pp.calibration, score[calib_rows], correct[calib_rows])
+    if perf.calibration_by == "familiarity_tiers":       # the tiers' split removed, the verdict's kept
+        ablations["ece_verdict_map"] = calibration.fit_rule("familiarity", pp.calibration, score[calib_rows],
+                                                            correct[calib_rows], familiar[calib_rows],
+                                                            familiarity[calib_rows])
     metrics = {"model": perf.kind, "features": perf.features, "source": perf.source, "calibration": pp.calibration,
                "calibration_by": perf.calibration_by, "calibration_cv": perf.calibration_cv,
                "fitted_frames": perf.fits["competency"].rows, "choose_roles": list(pp.choose_roles),
@@ -100,11 +106,15 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
         metrics[name] = ev.failure_scores(correct[m], {k: v[m] for k, v in scores.items()},
                                           {k: v[m] for k, v in probabilities.items()})
         for key, cal in ablations.items():
-            metrics[name]["competency"][key] = ev.r4(_ece(correct[m], cal(score[m], familiar[m])))
-        if by_fam:          # what the map per verdict buys, with its path-bootstrap interval
-            metrics[name]["competency_minus_pooled_map_ece"] = {**bootstrap.paired_difference(
-                _ece, correct[m], probabilities["competency"][m], ablations["ece_pooled_map"](score[m]), groups[m],
-                pp.bootstrap, seed=seed), "metric": "ece"}
+            metrics[name]["competency"][key] = ev.r4(_ece(correct[m], cal(score[m], familiar[m], familiarity[m])))
+        # what the map by familiarity buys over one map (and the tiers over the verdict's), with a
+        # path-bootstrap interval
+        for key in ("pooled_map", "verdict_map"):
+            if f"ece_{key}" in ablations:
+                other = ablations[f"ece_{key}"](score[m], familiar[m], familiarity[m])
+                metrics[name][f"competency_minus_{key}_ece"] = {**bootstrap.paired_difference(
+                    _ece, correct[m], probabilities["competency"][m], other, groups[m], pp.bootstrap, seed=seed),
+                    "metric": "ece"}
         for other in ("msp", "competency_text", "confidnet"):
             for metric in ev.RANKING_METRICS:
                 key = f"competency_minus_{other}" + ("" if metric == "auroc" else f"_{metric}")

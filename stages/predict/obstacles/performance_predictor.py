@@ -5,8 +5,8 @@ fitted beside it on the same frames.
 Roles: every model is fitted on its source's frames (``fit``, or the ``unseen`` pool, cross-fitted by
 path: :mod:`stages.predict.performance`); the source, feature set and kind are chosen by failure AUROC
 on the ``choose`` roles; the calibration map is fitted on the ``calibration`` roles, on honest scores,
-pooled or per familiarity verdict as path cross-validation on those roles chooses
-(:mod:`stages.predict.calibration`).
+pooled, per familiarity verdict or per familiarity tier as path cross-validation on those roles
+chooses (:mod:`stages.predict.calibration`).
 """
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stages.predict import calibration, risk
-from stages.predict.models import Calibration, Predictor, make_model
+from stages.predict.models import Predictor, make_model
 from stages.predict.obstacles import features as feat
 from stages.predict.obstacles.inputs import Frames
 from stages.predict.obstacles.strategy import KINDS
@@ -32,15 +32,15 @@ ROW_SETS = {"competency": None, "competency_text": "topics_p_blocked",
 
 
 def performance_predictor(kind: str, fitted: SourceFit, feature_set: str, n_topics: int, correct: np.ndarray,
-                          calib: np.ndarray, method: str, familiar: np.ndarray | None,
+                          calib: np.ndarray, method: str, rule: str, familiar: np.ndarray, familiarity: np.ndarray,
                           encoder_version: str) -> Predictor:
-    """A fitted performance model as a Predictor, its calibration map fitted on the honest (out-of-fold
-    where the model saw them) scores of the ``calib`` rows; one map per familiarity verdict where
-    ``familiar`` (every frame's verdict) is given."""
+    """A fitted performance model as a Predictor, its calibration map (``rule``, one of
+    calibration.RULES, on every frame's verdict ``familiar`` and score ``familiarity``) fitted on the
+    honest (out-of-fold where the model saw them) scores of the ``calib`` rows."""
     pred = Predictor(kind, fitted.model, feat.feature_names(feature_set, n_topics), [False, True],
                      info={"encoder_version": encoder_version, "feature_set": feature_set, "source": fitted.source})
-    pred.calibration = Calibration.fit(method, fitted.honest[calib], correct[calib],
-                                       None if familiar is None else familiar[calib])
+    pred.calibration = calibration.fit_rule(rule, method, fitted.honest[calib], correct[calib], familiar[calib],
+                                            familiarity[calib])
     return pred
 
 
@@ -63,7 +63,7 @@ class PerformanceFit:
     fits: dict[str, SourceFit]          # by ROW_SETS key
     predictors: dict[str, Predictor]    # by ROW_SETS key, calibrated
     choose_auroc: dict[tuple[str, str, str], float | None]
-    calibration_by: str = "pooled"       # one map, or one per familiarity verdict
+    calibration_by: str = "pooled"       # one map, one per familiarity verdict, or one per familiarity tier
     calibration_cv: dict | None = None   # each rule's path-cross-validated ECE on the calibration roles
 
     def feature_set(self, row: str) -> str:
@@ -72,12 +72,12 @@ class PerformanceFit:
 
 def fit_performance(x_sets: dict[str, np.ndarray], correct: np.ndarray, fit: np.ndarray, pool: np.ndarray,
                     choose: np.ndarray, calib: np.ndarray, groups: np.ndarray, familiar: np.ndarray,
-                    role: np.ndarray, pp: PerformancePredictorParams, seed: int,
+                    familiarity: np.ndarray, role: np.ndarray, pp: PerformancePredictorParams, seed: int,
                     encoder_version: str | None) -> PerformanceFit:
     """Fit every candidate on its source (``fit`` rows, or the ``pool`` cross-fitted by path ``groups``),
-    choose on the honest scores of the ``choose`` rows, calibrate on the ``calib`` rows (pooled or per
-    familiarity verdict ``familiar``, as ``pp.calibration_by`` says or path CV on those rows, by ``role``,
-    chooses)."""
+    choose on the honest scores of the ``choose`` rows, calibrate on the ``calib`` rows (pooled, per
+    familiarity verdict ``familiar`` or per tier of it and the score ``familiarity``, as
+    ``pp.calibration_by`` says or path CV on those rows, by ``role``, chooses)."""
     def source_fit(source: str, feature_set: str, kind: str) -> SourceFit:
         return fit_source(source, make_model(kind, pp.tree, pp.mlp, seed), x_sets[feature_set], correct,
                           fit, pool, groups, pp.folds)
@@ -105,10 +105,11 @@ def fit_performance(x_sets: dict[str, np.ndarray], correct: np.ndarray, fit: np.
     if calib_by == "auto":
         c = np.flatnonzero(calib)
         calib_by, calib_cv = calibration.choose_calibration(pp.calibration, row_fits["competency"].honest[c],
-                                                            correct[c], familiar[c], role[c], groups[c], pp.folds)
+                                                            correct[c], familiar[c], familiarity[c], role[c],
+                                                            groups[c], pp.folds)
     # every row calibrated the same way: the rows differ in their features only
     rows = {k: performance_predictor(p_kind, f, ROW_SETS[k] or p_feat, n_topics, correct, calib, pp.calibration,
-                                     familiar if calib_by == "familiarity" else None, encoder_version)
+                                     calib_by, familiar, familiarity, encoder_version)
             for k, f in row_fits.items()}
     log.info("performance predictor: choose-role AUROC %s → %s on %s from %s frames", choose_auroc, p_kind,
              p_feat, p_src)
