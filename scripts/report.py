@@ -647,26 +647,36 @@ def performance_choice(src: Sources) -> str:
     return md(["frames learned from", "features", "model", f"AUROC on {' + '.join(perf['choose_roles'])}"], rows)
 
 
+CALIBRATION_RULES = {"pooled": "one map", "familiarity": "one map per familiarity verdict",
+                     "familiarity_tiers": "one map per familiarity tier"}
+
+
 @table("calibration")
 def calibration(src: Sources) -> str:
     """The deployed map's ECE beside the maps that differ from it in one thing each."""
     perf = src.metrics("predict_obstacles")["performance"]
     roles = " + ".join(perf["calibration_roles"])
-    by_fam = perf.get("calibration_by") == "familiarity"
-    rule = "one map per familiarity verdict" if by_fam else "one map"
-    head = ["frames", f"ECE, {rule}, fitted on calibrate alone"]
-    head += [f"ECE, one map, fitted on {roles}"] if by_fam else []
+    by = perf.get("calibration_by", "pooled")
+    rule = CALIBRATION_RULES[by]
+    head, keys = ["frames", f"ECE, {rule}, fitted on calibrate alone"], ["ece_calibrate_only_map"]
+    if by == "familiarity_tiers":
+        head, keys = head + [f"ECE, one map per familiarity verdict, fitted on {roles}"], keys + ["ece_verdict_map"]
+    if by != "pooled":
+        head, keys = head + [f"ECE, one map, fitted on {roles}"], keys + ["ece_pooled_map"]
     head += [f"ECE, deployed: {rule}, fitted on {roles}"]
-    keys = ["ece_calibrate_only_map"] + (["ece_pooled_map"] if by_fam else []) + ["ece"]
-    return md(head, [[s] + [f3(perf[s]["competency"][k]) for k in keys] for s in ("holdout", "test")])
+    return md(head, [[s] + [f3(perf[s]["competency"][k]) for k in keys + ["ece"]] for s in ("holdout", "test")])
 
 
 @table("calibration_difference")
 def calibration_difference(src: Sources) -> str:
     perf = src.metrics("predict_obstacles")["performance"]
-    rows = [[s, ci(perf[s]["competency_minus_pooled_map_ece"])] for s in ("holdout", "test")
-            if "competency_minus_pooled_map_ece" in perf[s]]
-    return md(["frames", "ECE, per verdict minus pooled [95 % CI]"], rows)
+    rule = CALIBRATION_RULES[perf.get("calibration_by", "pooled")]
+    cols = [(k, f"ECE, {rule} minus {CALIBRATION_RULES[o]} [95 % CI]")
+            for k, o in (("competency_minus_pooled_map_ece", "pooled"), ("competency_minus_verdict_map_ece",
+                                                                         "familiarity"))
+            if any(k in perf[s] for s in ("holdout", "test"))]
+    rows = [[s] + [ci(perf[s][k]) if k in perf[s] else DASH for k, _ in cols] for s in ("holdout", "test")]
+    return md(["frames"] + [c for _, c in cols], rows)
 
 
 @table("calibration_choice")
@@ -677,7 +687,7 @@ def calibration_choice(src: Sources) -> str:
     cv = perf.get("calibration_cv") or {}
     roles = perf["calibration_roles"]
     rows = [[f"**{r}**" if r == perf.get("calibration_by") else r] + [f3(cv[r][x]) for x in roles] + [f3(cv[r]["mean"])]
-            for r in ("pooled", "familiarity") if r in cv]
+            for r in CALIBRATION_RULES if r in cv]
     rows += [[f"accuracy, {v} frames"] + [f3(cv["accuracy"][x][v]) for x in roles] + [DASH]
              for v in ("familiar", "unfamiliar") if "accuracy" in cv]
     return md(["calibration map", *(f"{x} (path CV)" for x in roles), "mean"], rows)
