@@ -417,6 +417,7 @@ predict:
         dropout: 0.1
       calibration: isotonic
       calibration_by: auto                  # one map, one per familiarity verdict or per tier (chosen by path CV)
+      calibration_tiers: [2, 3, 4]          # the tier counts tried
       features: auto                        # topics + p(blocked) (the text), or + the familiarity score
       choose_roles: [shift]                 # source, kind and features are chosen on the validation shift ...
       calibration_roles: [calibrate, shift] # ... and the calibration map fitted here

@@ -647,8 +647,11 @@ def performance_choice(src: Sources) -> str:
     return md(["frames learned from", "features", "model", f"AUROC on {' + '.join(perf['choose_roles'])}"], rows)
 
 
-CALIBRATION_RULES = {"pooled": "one map", "familiarity": "one map per familiarity verdict",
-                     "familiarity_tiers": "one map per familiarity tier"}
+def calibration_rule(name: str) -> str:
+    """A calibration rule's name in words (stages.predict.calibration.rule_names)."""
+    if name.startswith("familiarity_tiers_"):
+        return f"one map per familiarity verdict and tier ({name.rsplit('_', 1)[1]} tiers)"
+    return {"pooled": "one map", "familiarity": "one map per familiarity verdict"}[name]
 
 
 @table("calibration")
@@ -657,9 +660,9 @@ def calibration(src: Sources) -> str:
     perf = src.metrics("predict_obstacles")["performance"]
     roles = " + ".join(perf["calibration_roles"])
     by = perf.get("calibration_by", "pooled")
-    rule = CALIBRATION_RULES[by]
+    rule = calibration_rule(by)
     head, keys = ["frames", f"ECE, {rule}, fitted on calibrate alone"], ["ece_calibrate_only_map"]
-    if by == "familiarity_tiers":
+    if by.startswith("familiarity_tiers"):
         head, keys = head + [f"ECE, one map per familiarity verdict, fitted on {roles}"], keys + ["ece_verdict_map"]
     if by != "pooled":
         head, keys = head + [f"ECE, one map, fitted on {roles}"], keys + ["ece_pooled_map"]
@@ -670,8 +673,8 @@ def calibration(src: Sources) -> str:
 @table("calibration_difference")
 def calibration_difference(src: Sources) -> str:
     perf = src.metrics("predict_obstacles")["performance"]
-    rule = CALIBRATION_RULES[perf.get("calibration_by", "pooled")]
-    cols = [(k, f"ECE, {rule} minus {CALIBRATION_RULES[o]} [95 % CI]")
+    rule = calibration_rule(perf.get("calibration_by", "pooled"))
+    cols = [(k, f"ECE, {rule} minus {calibration_rule(o)} [95 % CI]")
             for k, o in (("competency_minus_pooled_map_ece", "pooled"), ("competency_minus_verdict_map_ece",
                                                                          "familiarity"))
             if any(k in perf[s] for s in ("holdout", "test"))]
@@ -687,7 +690,7 @@ def calibration_choice(src: Sources) -> str:
     cv = perf.get("calibration_cv") or {}
     roles = perf["calibration_roles"]
     rows = [[f"**{r}**" if r == perf.get("calibration_by") else r] + [f3(cv[r][x]) for x in roles] + [f3(cv[r]["mean"])]
-            for r in CALIBRATION_RULES if r in cv]
+            for r in cv if r != "accuracy"]
     rows += [[f"accuracy, {v} frames"] + [f3(cv["accuracy"][x][v]) for x in roles] + [DASH]
              for v in ("familiar", "unfamiliar") if "accuracy" in cv]
     return md(["calibration map", *(f"{x} (path CV)" for x in roles), "mean"], rows)

@@ -978,8 +978,11 @@ class PerformancePredictorParams:
                             doc="calibration map fitted on the calibration split (isotonic or Platt)")
     calibration_by: str = spec("auto", choices=("auto", "pooled", "familiarity", "familiarity_tiers"),
                                doc="one map for every frame (pooled), one per familiarity verdict, or one per "
-                                   "tier (the familiar frames split at their median familiarity score); auto: "
-                                   "the lowest mean ECE over the calibration roles, cross-validated by path")
+                                   "tier (each verdict's frames in k equal-count tiers of their familiarity "
+                                   "score, k from calibration_tiers); auto: the lowest mean ECE over the "
+                                   "calibration roles, cross-validated by path")
+    calibration_tiers: tuple[int, ...] = spec((2, 3, 4), ge=2, le=10,
+                                              doc="the tier counts k the familiarity_tiers map is tried with")
     features: str = spec("auto", choices=("auto", "topics_p_blocked", "topics_p_blocked_familiarity"),
                          doc="topics + p(blocked) (the text) or with the familiarity score too; auto: the "
                              "higher failure AUROC on the choose roles")

@@ -1,6 +1,6 @@
 """How the performance predictor's calibration map is fitted: one map for every frame (``pooled``), one
-per familiarity verdict (``familiarity``), or one per familiarity tier (``familiarity_tiers``: the
-familiar frames split once more at their median familiarity score; :class:`stages.predict.models.Calibration`),
+per familiarity verdict (``familiarity``), or one per familiarity tier (``familiarity_tiers_<k>``: each
+verdict's frames in k equal-count tiers of their familiarity score; :class:`stages.predict.models.Calibration`),
 chosen by the expected calibration error cross-validated by path on the calibration rows.
 
 Under shift the same raw score means a lower accuracy (the classifier's accuracy per role and
@@ -27,13 +27,25 @@ log = logging.getLogger(__name__)
 RULES = ("pooled", "familiarity", "familiarity_tiers")
 
 
+def rule_names(tiers: tuple[int, ...] = ()) -> tuple[str, ...]:
+    """The candidate maps: pooled, by verdict, and by verdict and ``k`` familiarity tiers for each k."""
+    return ("pooled", "familiarity", *(f"familiarity_tiers_{k}" for k in tiers))
+
+
+def parse_rule(rule: str) -> tuple[str, int]:
+    """(rule, tiers) of a candidate name: ``familiarity_tiers_3`` → (familiarity_tiers, 3)."""
+    base, _, k = rule.rpartition("_") if rule.startswith("familiarity_tiers_") else (rule, "", "1")
+    if base not in RULES or not k.isdigit() or (base == "familiarity_tiers") != (int(k) > 1):
+        raise ValueError(f"calibration_by must be one of {', '.join(RULES)} (tiers: familiarity_tiers_<k>, "
+                         f"k ≥ 2), got {rule!r}")
+    return base, int(k)
+
+
 def fit_rule(rule: str, method: str, score: np.ndarray, correct: np.ndarray, familiar: np.ndarray,
              familiarity: np.ndarray) -> Calibration:
-    """The calibration map of ``rule`` fitted on these rows."""
-    if rule not in RULES:
-        raise ValueError(f"calibration_by must be one of {', '.join(RULES)}, got {rule!r}")
-    return Calibration.fit(method, score, correct, None if rule == "pooled" else familiar,
-                           familiarity if rule == "familiarity_tiers" else None)
+    """The calibration map of ``rule`` (a :func:`rule_names` name) fitted on these rows."""
+    base, tiers = parse_rule(rule)
+    return Calibration.fit(method, score, correct, None if base == "pooled" else familiar, familiarity, tiers)
 
 
 def cross_validated_ece(rule: str, method: str, score: np.ndarray, correct: np.ndarray, familiar: np.ndarray,
@@ -50,25 +62,26 @@ def cross_validated_ece(rule: str, method: str, score: np.ndarray, correct: np.n
 
 
 def choose_calibration(method: str, score: np.ndarray, correct: np.ndarray, familiar: np.ndarray,
-                       familiarity: np.ndarray, role: np.ndarray, groups: np.ndarray, folds: int) -> tuple[str, dict]:
-    """The rule with the lowest cross-validated mean ECE (the earlier rule on a tie; pooled where the
-    rows hold fewer than two paths), and the record: each rule's ECEs and the accuracy per role and
-    verdict. Every argument holds the calibration rows only."""
+                       familiarity: np.ndarray, role: np.ndarray, groups: np.ndarray, folds: int,
+                       candidates: tuple[str, ...] = rule_names((2,))) -> tuple[str, dict]:
+    """The candidate (:func:`rule_names`) with the lowest cross-validated mean ECE (the earlier one on
+    a tie; the first where the rows hold fewer than two paths), and the record: each candidate's ECEs
+    and the accuracy per role and verdict. Every argument holds the calibration rows only."""
     score, correct = np.asarray(score, np.float64), np.asarray(correct, bool)
     familiar, role, groups = np.asarray(familiar, bool), np.asarray(role), np.asarray(groups)
     familiarity = np.asarray(familiarity, np.float64)
     folds = min(folds, len(np.unique(groups)))
     if folds < 2:
-        log.warning("calibration: %d path(s) in the calibration rows, too few to cross-validate: pooled",
-                    len(np.unique(groups)))
-        return "pooled", {}
+        log.warning("calibration: %d path(s) in the calibration rows, too few to cross-validate: %s",
+                    len(np.unique(groups)), candidates[0])
+        return candidates[0], {}
     record = {rule: {k: round(v, 4) for k, v in cross_validated_ece(rule, method, score, correct, familiar,
                                                                     familiarity, role, groups, folds).items()}
-              for rule in RULES}
+              for rule in candidates}
     record["accuracy"] = {str(r): {v: None if not m.any() else round(float(correct[m].mean()), 4)
                                    for v, m in (("familiar", (role == r) & familiar),
                                                 ("unfamiliar", (role == r) & ~familiar))}
                           for r in np.unique(role)}
-    chosen = min(RULES, key=lambda r: record[r]["mean"])
+    chosen = min(candidates, key=lambda r: record[r]["mean"])
     log.info("calibration: path-CV ECE %s → %s", record, chosen)
     return chosen, record

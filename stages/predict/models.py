@@ -9,6 +9,7 @@ calibration) as JSON, checked on load.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -160,10 +161,11 @@ class Calibration:
     accuracy, and the verdict says which frames are shifted; one pooled map averages the two worlds
     and is miscalibrated in both. Such a map needs each frame's verdict when it is applied.
 
-    By familiarity tiers (``low_familiar`` set as well): the familiar frames split once more at
-    ``familiarity_cut`` (the median familiarity score of the familiar rows it was fitted on), those
-    below it mapped by ``low_familiar``: a frame that only just passes the verdict is nearer the
-    shifted world than a typical one. Such a map needs each frame's familiarity score too."""
+    By familiarity tiers (``tier_maps`` set, on this map and on ``unfamiliar``): each verdict's frames
+    split further into tiers of their familiarity score at ``tier_cuts`` (quantiles of the rows it was
+    fitted on; a frame at a cut goes to the tier above), a map each: a frame that only just passes
+    the verdict is not mapped as a typical familiar one. A tier with too few rows keeps its verdict's
+    map. Such a map needs each frame's familiarity score too."""
 
     method: str = "none"
     knots_x: list[float] = field(default_factory=list)
@@ -171,39 +173,40 @@ class Calibration:
     a: float = 1.0
     b: float = 0.0
     unfamiliar: "Calibration | None" = None
-    low_familiar: "Calibration | None" = None
-    familiarity_cut: float | None = None
+    tier_cuts: list[float] | None = None
+    tier_maps: "list[Calibration] | None" = None
 
     def __post_init__(self) -> None:
-        for name in ("unfamiliar", "low_familiar"):    # read back from a predictor's JSON header
-            if isinstance(getattr(self, name), dict):
-                setattr(self, name, Calibration(**getattr(self, name)))
+        # read back from a predictor's JSON header
+        if isinstance(self.unfamiliar, dict):
+            self.unfamiliar = Calibration(**self.unfamiliar)
+        if self.tier_maps is not None:
+            self.tier_maps = [Calibration(**m) if isinstance(m, dict) else m for m in self.tier_maps]
 
     @classmethod
-    def fit(cls, method: str, score: np.ndarray, outcome: np.ndarray,
-            familiar: np.ndarray | None = None, familiarity: np.ndarray | None = None) -> "Calibration":
-        """One map on every row; (``familiar`` given) one map per verdict; (``familiarity`` too) the
-        familiar rows split at their median familiarity score, a map each. A group with fewer than
-        :data:`MIN_GROUP_ROWS` rows gets the pooled map."""
+    def fit(cls, method: str, score: np.ndarray, outcome: np.ndarray, familiar: np.ndarray | None = None,
+            familiarity: np.ndarray | None = None, tiers: int = 1) -> "Calibration":
+        """One map on every row; (``familiar`` given) one map per verdict; (``familiarity`` and
+        ``tiers`` > 1 too) each verdict's rows in ``tiers`` equal-count tiers of their familiarity
+        score, a map each. A verdict with fewer than :data:`MIN_GROUP_ROWS` rows gets the pooled map."""
         score, outcome = np.asarray(score, float), np.asarray(outcome, float)
         if familiar is not None:
             familiar = np.asarray(familiar, bool)
             if familiar.shape != score.shape:
                 raise ValueError(f"{familiar.shape[0]} familiarity verdicts for {score.shape[0]} scores")
+            if tiers > 1:
+                familiarity = np.asarray(familiarity, float) if familiarity is not None else None
+                if familiarity is None or familiarity.shape != score.shape or not np.isfinite(familiarity).all():
+                    raise ValueError(f"calibration by {tiers} familiarity tiers needs a finite familiarity score "
+                                     f"per row ({score.shape[0]})")
             pooled = cls.fit(method, score, outcome)
-            if familiarity is None:
-                groups = (familiar, ~familiar)
-                cut = None
-            else:
-                familiarity = np.asarray(familiarity, float)
-                if familiarity.shape != score.shape or not np.isfinite(familiarity).all():
-                    raise ValueError(f"familiarity scores: {familiarity.shape[0]} for {score.shape[0]} scores, "
-                                     "every one finite")
-                cut = float(np.median(familiarity[familiar])) if familiar.any() else 0.0
-                groups = (familiar & (familiarity >= cut), ~familiar, familiar & (familiarity < cut))
-            maps = [cls.fit(method, score[m], outcome[m]) if m.sum() >= MIN_GROUP_ROWS else pooled for m in groups]
-            extra = {} if cut is None else {"low_familiar": maps[2], "familiarity_cut": cut}
-            return cls(**{**vars(maps[0]), "unfamiliar": maps[1], **extra})
+            maps = []
+            for m in (familiar, ~familiar):
+                side = cls.fit(method, score[m], outcome[m]) if m.sum() >= MIN_GROUP_ROWS else pooled
+                if tiers > 1 and m.any():
+                    side = side._with_tiers(method, score[m], outcome[m], familiarity[m], tiers)
+                maps.append(side)
+            return dataclasses.replace(maps[0], unfamiliar=maps[1])
         if method == "isotonic":
             iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(score, outcome)
             return cls("isotonic", iso.X_thresholds_.tolist(), iso.y_thresholds_.tolist())
@@ -212,13 +215,23 @@ class Calibration:
             return cls("sigmoid", a=float(lr.coef_[0, 0]), b=float(lr.intercept_[0]))
         raise ValueError(f"calibration must be 'isotonic' or 'sigmoid', got {method!r}")
 
+    def _with_tiers(self, method: str, score: np.ndarray, outcome: np.ndarray, familiarity: np.ndarray,
+                    tiers: int) -> "Calibration":
+        """This map with its rows split into ``tiers`` familiarity tiers, a map each (this one where a
+        tier has too few rows)."""
+        cuts = np.quantile(familiarity, np.arange(1, tiers) / tiers).tolist()
+        tier = np.searchsorted(cuts, familiarity, side="right")
+        maps = [Calibration.fit(method, score[tier == t], outcome[tier == t]) if (tier == t).sum() >= MIN_GROUP_ROWS
+                else dataclasses.replace(self) for t in range(tiers)]
+        return dataclasses.replace(self, tier_cuts=[float(c) for c in cuts], tier_maps=maps)
+
     @property
     def by_familiarity(self) -> bool:
         return self.unfamiliar is not None
 
     @property
     def by_tiers(self) -> bool:
-        return self.low_familiar is not None
+        return self.tier_maps is not None or (self.unfamiliar is not None and self.unfamiliar.tier_maps is not None)
 
     def __call__(self, score, familiar=None, familiarity=None) -> np.ndarray:
         score = np.asarray(score, float)
@@ -226,14 +239,17 @@ class Calibration:
             return self._map(score)
         if familiar is None:
             raise ValueError("this calibration map is by familiarity: pass each frame's familiarity verdict")
-        familiar = np.broadcast_to(np.asarray(familiar, bool), score.shape)
-        out = np.where(familiar, self._map(score), self.unfamiliar._map(score))
-        if not self.by_tiers:
-            return out
-        if familiarity is None:
+        if self.by_tiers and familiarity is None:
             raise ValueError("this calibration map is by familiarity tiers: pass each frame's familiarity score")
-        low = familiar & (np.broadcast_to(np.asarray(familiarity, float), score.shape) < self.familiarity_cut)
-        return np.where(low, self.low_familiar._map(score), out)
+        familiar = np.broadcast_to(np.asarray(familiar, bool), score.shape)
+        fam = None if familiarity is None else np.broadcast_to(np.asarray(familiarity, float), score.shape)
+        return np.where(familiar, self._tiered(score, fam), self.unfamiliar._tiered(score, fam))
+
+    def _tiered(self, score: np.ndarray, familiarity: np.ndarray | None) -> np.ndarray:
+        if self.tier_maps is None:
+            return self._map(score)
+        tier = np.searchsorted(self.tier_cuts, familiarity, side="right")
+        return np.choose(tier, [m._map(score) for m in self.tier_maps])
 
     def _map(self, score: np.ndarray) -> np.ndarray:
         if self.method == "isotonic":
@@ -244,13 +260,13 @@ class Calibration:
 
     def to_dict(self) -> dict:
         """Plain numbers for a JSON header; a pooled map has no ``unfamiliar`` key, a map by verdict no
-        ``low_familiar`` / ``familiarity_cut`` keys (the header formats written before those existed)."""
-        nested = ("unfamiliar", "low_familiar", "familiarity_cut")
+        ``tier_cuts`` / ``tier_maps`` keys (the header formats written before those existed)."""
+        nested = ("unfamiliar", "tier_cuts", "tier_maps")
         d = {k: v for k, v in vars(self).items() if k not in nested}
         if self.unfamiliar is not None:
             d["unfamiliar"] = self.unfamiliar.to_dict()
-        if self.low_familiar is not None:
-            d["low_familiar"], d["familiarity_cut"] = self.low_familiar.to_dict(), self.familiarity_cut
+        if self.tier_maps is not None:
+            d["tier_cuts"], d["tier_maps"] = list(self.tier_cuts), [m.to_dict() for m in self.tier_maps]
         return d
 
 

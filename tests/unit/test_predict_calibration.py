@@ -1,5 +1,5 @@
 """The calibration map per familiarity verdict (:class:`stages.predict.models.Calibration` with
-``unfamiliar``) or per familiarity tier (``low_familiar`` too) and its choice by path cross-validation
+``unfamiliar``) or per familiarity tier (``tier_maps`` too) and its choice by path cross-validation
 (:mod:`stages.predict.calibration`), on a constructed shift: familiar frames are right with probability
 = score, unfamiliar ones 0.35 less (and, with ``tier_drop``, familiar ones under the median familiarity
 score that much less)."""
@@ -111,9 +111,10 @@ def test_cross_validated_ece_is_the_out_of_fold_ece_per_role():
         m = d["role"] == r
         assert got[r] == pytest.approx(risk.expected_calibration_error(d["correct"][m], pred[m]), abs=1e-12)
     assert got["mean"] == pytest.approx((got["calibrate"] + got["shift"]) / 2)
-    with pytest.raises(ValueError, match="calibration_by must be one of pooled, familiarity, familiarity_tiers"):
-        calibration.cross_validated_ece("by_world", "isotonic", d["score"], d["correct"], d["familiar"],
-                                        d["familiarity"], d["role"], d["groups"], 4)
+    for bad in ("by_world", "familiarity_tiers", "familiarity_tiers_1", "familiarity_tiers_x"):
+        with pytest.raises(ValueError, match="calibration_by must be one of pooled, familiarity, familiarity_tiers"):
+            calibration.cross_validated_ece(bad, "isotonic", d["score"], d["correct"], d["familiar"],
+                                            d["familiarity"], d["role"], d["groups"], 4)
 
 
 def test_choose_takes_the_verdict_where_it_tells_the_worlds_apart_and_it_buys_nothing_where_it_is_noise():
@@ -121,7 +122,7 @@ def test_choose_takes_the_verdict_where_it_tells_the_worlds_apart_and_it_buys_no
     chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"],
                                                     d["familiarity"], d["role"], d["groups"], 5)
     assert chosen == "familiarity"                     # the tiers split on noise: they cost, not buy
-    assert record["familiarity_tiers"]["mean"] > record["familiarity"]["mean"]
+    assert record["familiarity_tiers_2"]["mean"] > record["familiarity"]["mean"]
     assert record["familiarity"]["mean"] < record["pooled"]["mean"] - 0.03
     assert record["accuracy"]["shift"]["unfamiliar"] < record["accuracy"]["shift"]["familiar"] - 0.2
     noise = world(4000, 6, verdict_tells=False)
@@ -136,7 +137,7 @@ def test_choose_keeps_the_pooled_map_on_a_tie():
     same = np.zeros(1000)                # one score for all: no frame is under the median, no low tier
     chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], everyone, same, d["role"],
                                                     d["groups"], 5)
-    assert record["familiarity"]["mean"] == record["familiarity_tiers"]["mean"] == record["pooled"]["mean"]
+    assert record["familiarity"]["mean"] == record["familiarity_tiers_2"]["mean"] == record["pooled"]["mean"]
     assert chosen == "pooled"
 
 
@@ -180,38 +181,59 @@ def test_the_stage_fits_and_chooses_its_calibration_on_the_calibration_roles_onl
     assert all(a.predictors[k].calibration == b.predictors[k].calibration for k in a.predictors)
 
 
-def test_tiers_split_the_familiar_frames_at_their_median_score_each_as_the_library_fits_it():
+def test_tiers_split_each_verdicts_frames_by_their_score_each_as_the_library_fits_it():
     d = world(4000, 10, tier_drop=0.25)
-    cal = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], d["familiarity"])
-    assert cal.by_tiers and cal.familiarity_cut == pytest.approx(np.median(d["familiarity"][d["familiar"]]))
+    cal = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], d["familiarity"], tiers=2)
+    assert cal.by_tiers and cal.unfamiliar.by_tiers
     grid = np.linspace(0.3, 1.0, 57)
-    low = d["familiar"] & (d["familiarity"] < cal.familiarity_cut)
-    for familiar, score, m in ((True, 0.9, d["familiar"] & ~low), (True, 0.1, low), (False, 0.9, ~d["familiar"])):
-        iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(d["score"][m], d["correct"][m])
-        np.testing.assert_allclose(cal(grid, np.full(len(grid), familiar), np.full(len(grid), score)),
-                                   iso.predict(grid), atol=1e-12)
-    # the low tier learned its drop; a frame that only just passes the verdict is mapped lower
+    for side, verdict in ((cal, d["familiar"]), (cal.unfamiliar, ~d["familiar"])):
+        assert side.tier_cuts == pytest.approx([np.median(d["familiarity"][verdict])])
+        for probe in (0.05, 0.95):
+            tier = verdict & ((d["familiarity"] >= side.tier_cuts[0]) == (probe >= side.tier_cuts[0]))
+            iso = IsotonicRegression(out_of_bounds="clip", y_min=0.0, y_max=1.0).fit(d["score"][tier],
+                                                                                      d["correct"][tier])
+            flag = side is cal
+            np.testing.assert_allclose(cal(grid, np.full(len(grid), flag), np.full(len(grid), probe)),
+                                       iso.predict(grid), atol=1e-12)
+    # the low familiar tier learned its drop: a frame that only just passes the verdict is mapped lower
     assert cal([0.8], [True], [0.9])[0] - cal([0.8], [True], [0.1])[0] == pytest.approx(0.25, abs=0.1)
+    # three tiers: cuts at the thirds, a frame at a cut goes to the tier above
+    three = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], d["familiarity"], tiers=3)
+    assert three.tier_cuts == pytest.approx(np.quantile(d["familiarity"][d["familiar"]], [1 / 3, 2 / 3]).tolist())
+    at_cut = three(grid, np.ones(len(grid), bool), np.full(len(grid), three.tier_cuts[0]))
+    np.testing.assert_array_equal(at_cut, three.tier_maps[1]._map(grid))
     with pytest.raises(ValueError, match="by familiarity tiers: pass each frame's familiarity score"):
         cal([0.5], [True])
-    with pytest.raises(ValueError, match="every one finite"):
-        Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], np.full(4000, np.nan))
+    with pytest.raises(ValueError, match="needs a finite familiarity score"):
+        Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], np.full(4000, np.nan), tiers=2)
+
+
+def test_a_tier_with_too_few_rows_keeps_its_verdicts_map():
+    d = world(400, 12)
+    same = np.zeros(400)                  # one score for all: every frame at the cut, the lower tier empty
+    cal = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"], same, tiers=2)
+    verdict = Calibration.fit("isotonic", d["score"], d["correct"], d["familiar"])
+    np.testing.assert_array_equal(cal(d["score"], d["familiar"], same), verdict(d["score"], d["familiar"]))
+    assert cal.tier_maps[0] == dataclasses.replace(verdict, unfamiliar=None)
 
 
 def test_choose_takes_the_tiers_where_the_score_tells_the_familiar_frames_apart(tmp_path):
     d = world(4000, 11, tier_drop=0.25)
     chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"],
-                                                    d["familiarity"], d["role"], d["groups"], 5)
-    assert chosen == "familiarity_tiers"
-    assert record["familiarity_tiers"]["mean"] < record["familiarity"]["mean"] < record["pooled"]["mean"]
+                                                    d["familiarity"], d["role"], d["groups"], 5,
+                                                    calibration.rule_names((2, 3)))
+    assert set(record) == {"pooled", "familiarity", "familiarity_tiers_2", "familiarity_tiers_3", "accuracy"}
+    assert chosen == "familiarity_tiers_2"               # the drop is at the median: two tiers see it
+    assert record["familiarity_tiers_2"]["mean"] < record["familiarity"]["mean"] < record["pooled"]["mean"]
     # the tiers survive the predictor's JSON header
     X = np.c_[d["score"], d["score"] ** 2]
     model = make_model("hgb", TreeModelParams(max_iter=20), MLPParams(), 0).fit(X, d["correct"])
-    cal = calibration.fit_rule("familiarity_tiers", "isotonic", model.predict_proba(X)[:, 1], d["correct"],
+    cal = calibration.fit_rule("familiarity_tiers_3", "isotonic", model.predict_proba(X)[:, 1], d["correct"],
                                d["familiar"], d["familiarity"])
     pred = Predictor("hgb", model, ["s", "s2"], [False, True], cal)
     loaded = Predictor.load(pred.save(tmp_path / "perf.joblib"))
-    assert loaded.calibration == cal and isinstance(loaded.calibration.low_familiar, Calibration)
+    assert loaded.calibration == cal and all(isinstance(m, Calibration) for m in loaded.calibration.tier_maps)
+    assert len(loaded.calibration.unfamiliar.tier_maps) == 3
     np.testing.assert_array_equal(loaded.calibrated(X, d["familiar"], d["familiarity"]),
                                   pred.calibrated(X, d["familiar"], d["familiarity"]))
     # a map by verdict keeps its header format: no tier keys

@@ -91,7 +91,7 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
     calib_rows = np.flatnonzero(np.isin(role, pp.calibration_roles))
     if by_fam:
         ablations["ece_pooled_map"] = Calibration.fit(pp.calibration, score[calib_rows], correct[calib_rows])
-    if perf.calibration_by == "familiarity_tiers":       # the tiers' split removed, the verdict's kept
+    if perf.calibration_by.startswith("familiarity_tiers"):      # the tiers' split removed, the verdict's kept
         ablations["ece_verdict_map"] = calibration.fit_rule("familiarity", pp.calibration, score[calib_rows],
                                                             correct[calib_rows], familiar[calib_rows],
                                                             familiarity[calib_rows])

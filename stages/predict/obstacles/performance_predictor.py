@@ -102,11 +102,13 @@ def fit_performance(x_sets: dict[str, np.ndarray], correct: np.ndarray, fit: np.
                 "competency_topics_only": source_fit(p_src, "topics", p_kind)}
     n_topics = x_sets["topics"].shape[1]
     calib_by, calib_cv = pp.calibration_by, None
-    if calib_by == "auto":
+    if calib_by in ("auto", "familiarity_tiers"):      # the rule, or the tiers' k, by path CV
         c = np.flatnonzero(calib)
+        tiered = tuple(f"familiarity_tiers_{k}" for k in pp.calibration_tiers)
+        candidates = calibration.rule_names(pp.calibration_tiers) if calib_by == "auto" else tiered
         calib_by, calib_cv = calibration.choose_calibration(pp.calibration, row_fits["competency"].honest[c],
                                                             correct[c], familiar[c], familiarity[c], role[c],
-                                                            groups[c], pp.folds)
+                                                            groups[c], pp.folds, candidates)
     # every row calibrated the same way: the rows differ in their features only
     rows = {k: performance_predictor(p_kind, f, ROW_SETS[k] or p_feat, n_topics, correct, calib, pp.calibration,
                                      calib_by, familiar, familiarity, encoder_version)
