@@ -690,7 +690,7 @@ def calibration_choice(src: Sources) -> str:
     cv = perf.get("calibration_cv") or {}
     roles = perf["calibration_roles"]
     rows = [[f"**{r}**" if r == perf.get("calibration_by") else r] + [f3(cv[r][x]) for x in roles] + [f3(cv[r]["mean"])]
-            for r in cv if r != "accuracy"]
+            for r in sorted((r for r in cv if r != "accuracy"), key=lambda r: (r != "pooled", r != "familiarity", r))]
     rows += [[f"accuracy, {v} frames"] + [f3(cv["accuracy"][x][v]) for x in roles] + [DASH]
              for v in ("familiar", "unfamiliar") if "accuracy" in cv]
     return md(["calibration map", *(f"{x} (path CV)" for x in roles), "mean"], rows)
