@@ -8,6 +8,8 @@ the report splits by them so a reader sees where a shift is detectable at all.
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pandas as pd
 from sklearn.metrics import roc_auc_score
@@ -113,33 +115,53 @@ def _path_key(meta: pd.DataFrame) -> np.ndarray:
     return (meta["world"].astype(str) + "/" + meta["path"].astype(str)).to_numpy()
 
 
-def _window_sets(meta: pd.DataFrame) -> dict[str, np.ndarray]:
-    """The path sets windows are scored on: report roles and the choose roles (name -> frame mask).
-    A fault episode's frames are its faulty ones: its window starts at its knock."""
-    role = meta["role"].to_numpy()
-    fault = meta["fault"].to_numpy().astype(bool)
-    own = np.isin(meta["property"].to_numpy(), OWN_GROUND_PROPERTIES)
-    choose = choose_masks(meta)
-    return {"holdout": role == "holdout", "test": role == "test", "calibrate": role == "calibrate",
-            "test_own_ground": (role == "test") & own, "test_other_ground": (role == "test") & ~own,
-            "fault_holdout": (role == "fault_holdout") & fault,
-            "shift_objects": choose["shift_objects_vs_calibrate"][1],
-            "shift_condition": choose["shift_condition_vs_calibrate"][1],
-            "fault_calibrate": choose["fault_vs_calibrate"][1]}
+@dataclass(frozen=True)
+class _Paths:
+    """What every window of a report reads, computed once: each frame's path key and step, and the
+    path sets (report roles and choose roles; name -> frame mask). A fault episode's frames are its
+    faulty ones: its window starts at its knock."""
 
+    key: np.ndarray
+    step: np.ndarray
+    sets: dict
 
-def _windows(familiarity: np.ndarray, meta: pd.DataFrame, n: int, names: tuple[str, ...]) -> dict[str, pd.DataFrame]:
-    """window.window_scores of each named set's paths; the KS reference is the calibrate frames (a
-    calibrate path's without its own frames)."""
-    sets, key, step = _window_sets(meta), _path_key(meta), meta["step"].to_numpy()
-    cal = sets["calibrate"]
-    out = {}
-    for name in names:
-        m = sets[name]
-        if m.any():
-            out[name] = window.window_scores(familiarity[m], key[m], step[m], n, familiarity[cal],
-                                             key[cal] if name == "calibrate" else None)
-    return out
+    @classmethod
+    def of(cls, meta: pd.DataFrame) -> "_Paths":
+        role = meta["role"].to_numpy()
+        fault = meta["fault"].to_numpy().astype(bool)
+        own = np.isin(meta["property"].to_numpy(), OWN_GROUND_PROPERTIES)
+        choose = choose_masks(meta)
+        sets = {"holdout": role == "holdout", "test": role == "test", "calibrate": role == "calibrate",
+                "test_own_ground": (role == "test") & own, "test_other_ground": (role == "test") & ~own,
+                "fault_holdout": (role == "fault_holdout") & fault,
+                "shift_objects": choose["shift_objects_vs_calibrate"][1],
+                "shift_condition": choose["shift_condition_vs_calibrate"][1],
+                "fault_calibrate": choose["fault_vs_calibrate"][1]}
+        return cls(_path_key(meta), meta["step"].to_numpy(), sets)
+
+    @property
+    def calibrate_paths(self) -> int:
+        return int(len(np.unique(self.key[self.sets["calibrate"]])))
+
+    def windows(self, familiarity: np.ndarray, n: int, names: tuple[str, ...]) -> dict[str, pd.DataFrame]:
+        """window.window_scores of each named set's paths; the KS reference is the calibrate frames (a
+        calibrate path's without its own frames)."""
+        cal = self.sets["calibrate"]
+        return {name: window.window_scores(familiarity[m], self.key[m], self.step[m], n, familiarity[cal],
+                                           self.key[cal] if name == "calibrate" else None)
+                for name in names for m in [self.sets[name]] if m.any()}
+
+    def running(self, familiarity: np.ndarray, name: str, n: int, aggregate: str) -> pd.DataFrame:
+        """window.running_scores of the named set's paths (the same reference)."""
+        m, cal = self.sets[name], self.sets["calibrate"]
+        return window.running_scores(familiarity[m], self.key[m], self.step[m], n, aggregate, familiarity[cal],
+                                     self.key[cal] if name == "calibrate" else None)
+
+    def check(self, aggregate: str) -> None:
+        if aggregate == "ks" and self.calibrate_paths < 2:
+            raise ValueError("window aggregate 'ks' needs at least 2 calibrate paths (each calibrate path is "
+                             f"tested against the others), got {self.calibrate_paths}: use window_aggregate "
+                             "mean or auto")
 
 
 CHOOSE_WINDOW_SETS = ("shift_objects", "shift_condition", "fault_calibrate")
@@ -149,23 +171,14 @@ def choose_window_aggregate(familiarity: np.ndarray, meta: pd.DataFrame, n: int)
     """The window aggregate a stream's verdict uses, chosen on the choose roles only: calibrate paths'
     first ``n`` frames against the shift world's paths (new objects; new objects under the new
     condition) and the calibrate fault episodes' (window.choose_aggregate). Returns it and the table."""
-    if _calibrate_paths(meta) < 2:          # a KS window of calibrate needs another calibrate path to test against
+    paths = _Paths.of(meta)
+    if paths.calibrate_paths < 2:          # a KS window of calibrate needs another calibrate path to test against
         return "mean", {}
-    w = _windows(familiarity, meta, n, ("calibrate",) + CHOOSE_WINDOW_SETS)
+    w = paths.windows(familiarity, n, ("calibrate",) + CHOOSE_WINDOW_SETS)
     outs = [w[s] for s in CHOOSE_WINDOW_SETS if s in w]
     if not outs:
         return "mean", {}
     return window.choose_aggregate(w["calibrate"], outs)
-
-
-def _calibrate_paths(meta: pd.DataFrame) -> int:
-    return int(len(np.unique(_path_key(meta)[meta["role"].to_numpy() == "calibrate"])))
-
-
-def _check_aggregate(meta: pd.DataFrame, aggregate: str) -> None:
-    if aggregate == "ks" and _calibrate_paths(meta) < 2:
-        raise ValueError("window aggregate 'ks' needs at least 2 calibrate paths (each calibrate path is tested "
-                         f"against the others), got {_calibrate_paths(meta)}: use window_aggregate mean or auto")
 
 
 def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int, ...], false_alarm: float,
@@ -178,12 +191,11 @@ def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int,
     and the detection use ``aggregate`` (the chosen one, :func:`choose_window_aggregate`); the
     detection runs the window a stream's verdict uses (``detection_window``; default the longest size).
     """
-    _check_aggregate(meta, aggregate)
-    sets = _window_sets(meta)
+    paths = _Paths.of(meta)
+    paths.check(aggregate)
     out: dict = {}
     for n in sizes:
-        w = _windows(familiarity, meta, n, ("holdout", "test", "test_own_ground", "test_other_ground",
-                                            "fault_holdout"))
+        w = paths.windows(familiarity, n, ("holdout", "test", "test_own_ground", "test_other_ground", "fault_holdout"))
         res = {}
         for task, out_set in (("test_vs_holdout", "test"), ("fault_vs_holdout", "fault_holdout"),
                               ("test_own_ground_vs_holdout", "test_own_ground"),
@@ -199,21 +211,20 @@ def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int,
                 res[task]["paths_in"], res[task]["paths_out"] = int(len(w["holdout"])), int(len(w[out_set]))
         out[f"n{n}"] = res
     n_det = detection_window or max(sizes)
-    if sets["calibrate"].any():
+    if paths.sets["calibrate"].any():
         # both aggregates' delays, the chosen one as the headline: KS needs a few frames before its
         # p-value can fall far, the mean alarms at once on a frame far out (the trade-off, in numbers)
-        by = {agg: _detection(familiarity, meta, sets, n_det, agg, false_alarm) for agg in window.AGGREGATES
-              if agg != "ks" or _calibrate_paths(meta) >= 2}
+        by = {agg: _detection(familiarity, paths, n_det, agg, false_alarm) for agg in window.AGGREGATES
+              if agg != "ks" or paths.calibrate_paths >= 2}
         out["detection"] = by[aggregate]
         out["detection_by_aggregate"] = by
     return out
 
 
-def _detection(familiarity: np.ndarray, meta: pd.DataFrame, sets: dict, n: int, aggregate: str,
-               false_alarm: float) -> dict:
-    runs = {name: _running(familiarity, meta, sets, name, n, aggregate)
+def _detection(familiarity: np.ndarray, paths: _Paths, n: int, aggregate: str, false_alarm: float) -> dict:
+    runs = {name: paths.running(familiarity, name, n, aggregate)
             for name in ("calibrate", "holdout", "test", "test_own_ground", "test_other_ground", "fault_holdout")
-            if sets[name].any()}
+            if paths.sets[name].any()}
     out = {"window": n, "false_alarm": false_alarm, "aggregate": aggregate}
     for name in ("test", "test_own_ground", "test_other_ground", "fault_holdout"):
         if name in runs:
@@ -221,22 +232,15 @@ def _detection(familiarity: np.ndarray, meta: pd.DataFrame, sets: dict, n: int, 
     return out
 
 
-def _running(familiarity: np.ndarray, meta: pd.DataFrame, sets: dict, name: str, n: int, aggregate: str) -> pd.DataFrame:
-    key, step, cal = _path_key(meta), meta["step"].to_numpy(), sets["calibrate"]
-    m = sets[name]
-    return window.running_scores(familiarity[m], key[m], step[m], n, aggregate, familiarity[cal],
-                                 key[cal] if name == "calibrate" else None)
-
-
 def stream_threshold(familiarity: np.ndarray, meta: pd.DataFrame, n: int, false_alarm: float,
                      aggregate: str = "mean") -> float:
     """The threshold a stream of frames is judged by (``caml assess DIR``): the one at which
     ``false_alarm`` of the calibrate paths ever alarm over a window of ``n`` frames, by ``aggregate``."""
-    _check_aggregate(meta, aggregate)
-    sets = _window_sets(meta)
-    if not sets["calibrate"].any():
+    paths = _Paths.of(meta)
+    paths.check(aggregate)
+    if not paths.sets["calibrate"].any():
         return float("-inf")
-    return window.alarm_threshold(_running(familiarity, meta, sets, "calibrate", n, aggregate), false_alarm)
+    return window.alarm_threshold(paths.running(familiarity, "calibrate", n, aggregate), false_alarm)
 
 
 def ablation_table(model, p: dict[str, np.ndarray], meta: pd.DataFrame,

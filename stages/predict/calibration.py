@@ -27,18 +27,29 @@ log = logging.getLogger(__name__)
 RULES = ("pooled", "familiarity", "familiarity_tiers")
 
 
+TIERS_PREFIX = "familiarity_tiers_"
+
+
+def tier_names(tiers: tuple[int, ...]) -> tuple[str, ...]:
+    """The by-tiers candidates, one per tier count k: ``familiarity_tiers_<k>``."""
+    return tuple(f"{TIERS_PREFIX}{k}" for k in tiers)
+
+
 def rule_names(tiers: tuple[int, ...] = ()) -> tuple[str, ...]:
     """The candidate maps: pooled, by verdict, and by verdict and ``k`` familiarity tiers for each k."""
-    return ("pooled", "familiarity", *(f"familiarity_tiers_{k}" for k in tiers))
+    return ("pooled", "familiarity", *tier_names(tiers))
 
 
 def parse_rule(rule: str) -> tuple[str, int]:
-    """(rule, tiers) of a candidate name: ``familiarity_tiers_3`` → (familiarity_tiers, 3)."""
-    base, _, k = rule.rpartition("_") if rule.startswith("familiarity_tiers_") else (rule, "", "1")
-    if base not in RULES or not k.isdigit() or (base == "familiarity_tiers") != (int(k) > 1):
-        raise ValueError(f"calibration_by must be one of {', '.join(RULES)} (tiers: familiarity_tiers_<k>, "
+    """(rule, tiers) of a candidate name: ``familiarity_tiers_3`` → (familiarity_tiers, 3), ``pooled`` →
+    (pooled, 1)."""
+    if rule in ("pooled", "familiarity"):
+        return rule, 1
+    k = rule[len(TIERS_PREFIX):] if rule.startswith(TIERS_PREFIX) else ""
+    if not (k.isdigit() and int(k) >= 2):
+        raise ValueError(f"calibration_by must be one of {', '.join(RULES)} (tiers: {TIERS_PREFIX}<k>, "
                          f"k ≥ 2), got {rule!r}")
-    return base, int(k)
+    return "familiarity_tiers", int(k)
 
 
 def fit_rule(rule: str, method: str, score: np.ndarray, correct: np.ndarray, familiar: np.ndarray,

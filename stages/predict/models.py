@@ -195,8 +195,8 @@ class Calibration:
             if familiar.shape != score.shape:
                 raise ValueError(f"{familiar.shape[0]} familiarity verdicts for {score.shape[0]} scores")
             if tiers > 1:
-                familiarity = np.asarray(familiarity, float) if familiarity is not None else None
-                if familiarity is None or familiarity.shape != score.shape or not np.isfinite(familiarity).all():
+                familiarity = np.asarray(familiarity if familiarity is not None else np.nan, float)
+                if familiarity.shape != score.shape or not np.isfinite(familiarity).all():
                     raise ValueError(f"calibration by {tiers} familiarity tiers needs a finite familiarity score "
                                      f"per row ({score.shape[0]})")
             pooled = cls.fit(method, score, outcome)

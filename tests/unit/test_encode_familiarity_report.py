@@ -66,6 +66,9 @@ def test_the_window_aggregate_is_chosen_on_the_choose_roles_only_and_heads_the_r
     rep = np.isin(role, list(REPORT_ROLES))
     scrambled[rep] = rng.permutation(scrambled[rep]) * 5 - 3           # any report frame, any score
     assert report.choose_window_aggregate(scrambled, meta, 3) == (best, table)
+    # the stream's threshold is set on calibrate paths alone, whichever aggregate
+    for agg in ("mean", "ks"):
+        assert report.stream_threshold(scrambled, meta, 3, 0.05, agg) == report.stream_threshold(fam, meta, 3, 0.05, agg)
     for agg in ("mean", "ks"):
         w = report.window_report(fam, meta, (3,), 0.05, agg)
         assert w["n3"]["test_vs_holdout"]["auroc"] == w["n3"]["test_vs_holdout"][agg]

@@ -85,13 +85,14 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
     the deployed one in one thing: fitted on ``calib`` only (the same rule), and pooled (the calibration
     roles, one map for every frame)."""
     c, score = np.flatnonzero(calib), scores["competency"]
-    by_fam = perf.calibration_by != "pooled"
+    rule, _ = calibration.parse_rule(perf.calibration_by)
+    by_fam = rule != "pooled"
     ablations = {"ece_calibrate_only_map": calibration.fit_rule(perf.calibration_by, pp.calibration, score[c],
                                                                 correct[c], familiar[c], familiarity[c])}
     calib_rows = np.flatnonzero(np.isin(role, pp.calibration_roles))
     if by_fam:
         ablations["ece_pooled_map"] = Calibration.fit(pp.calibration, score[calib_rows], correct[calib_rows])
-    if perf.calibration_by.startswith("familiarity_tiers"):      # the tiers' split removed, the verdict's kept
+    if rule == "familiarity_tiers":       # the tiers removed, the verdict's map kept
         ablations["ece_verdict_map"] = calibration.fit_rule("familiarity", pp.calibration, score[calib_rows],
                                                             correct[calib_rows], familiar[calib_rows],
                                                             familiarity[calib_rows])

@@ -104,8 +104,8 @@ def fit_performance(x_sets: dict[str, np.ndarray], correct: np.ndarray, fit: np.
     calib_by, calib_cv = pp.calibration_by, None
     if calib_by in ("auto", "familiarity_tiers"):      # the rule, or the tiers' k, by path CV
         c = np.flatnonzero(calib)
-        tiered = tuple(f"familiarity_tiers_{k}" for k in pp.calibration_tiers)
-        candidates = calibration.rule_names(pp.calibration_tiers) if calib_by == "auto" else tiered
+        candidates = (calibration.rule_names(pp.calibration_tiers) if calib_by == "auto"
+                      else calibration.tier_names(pp.calibration_tiers))
         calib_by, calib_cv = calibration.choose_calibration(pp.calibration, row_fits["competency"].honest[c],
                                                             correct[c], familiar[c], familiarity[c], role[c],
                                                             groups[c], pp.folds, candidates)
