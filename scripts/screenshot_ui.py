@@ -3,10 +3,12 @@
 
     caml serve --port 8000 &                       # the service on the pipeline's artifacts
     python scripts/screenshot_ui.py [--url http://127.0.0.1:8000] [--frame-id ID] [--out docs/competency_ui.png]
+    python scripts/screenshot_ui.py --stream DIR --out docs/competency_ui_stream.png   # DIR's frames as one stream
 
 Drives Debian's headless Chromium (packages chromium, chromium-driver; scripts/install-system-deps.sh)
 with Selenium through the system chromedriver: nothing is downloaded. Without --frame-id it takes the
-first gallery frame of --group (default "sensor fault"). The browser helpers here are also the UI test's
+first gallery frame of --group (default "sensor fault"); with --stream, DIR's PNG frames chosen at once
+(one stream, in file-name order) instead, shot after the last. The browser helpers here are also the UI test's
 (tests/integration/test_ui_browser.py).
 """
 from __future__ import annotations
@@ -95,6 +97,19 @@ def assess_gallery_frame(driver, frame_id: int | None = None, group: str = "sens
     return frame_id
 
 
+def assess_stream(driver, folder: Path, timeout: float = 30.0) -> Path:
+    """Choose ``folder``'s PNG frames at once (a new stream, in file-name order); wait for the last one's
+    assessment."""
+    from selenium.webdriver.common.by import By
+
+    files = sorted(Path(folder).glob("*.png"))
+    if not files:
+        raise FileNotFoundError(f"{folder}: no .png frames")
+    driver.find_element(By.ID, "file").send_keys("\n".join(str(f.resolve()) for f in files))
+    wait_for_assessment(driver, f"upload:{files[-1].name}", timeout * len(files))
+    return files[-1]
+
+
 def save_screenshot(driver, out: Path) -> Path:
     out = Path(out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -109,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--url", default="http://127.0.0.1:8000", help="the running service (default %(default)s)")
     ap.add_argument("--frame-id", type=int, default=None, help="the gallery frame to assess")
     ap.add_argument("--group", default="sensor fault", help="without --frame-id: its group's first frame")
+    ap.add_argument("--stream", type=Path, default=None, help="a folder of frames to assess as one stream")
     ap.add_argument("--out", type=Path, default=DOCS / "competency_ui.png")
     ap.add_argument("--width", type=int, default=WIDTH)
     ap.add_argument("--height", type=int, default=HEIGHT)
@@ -116,11 +132,12 @@ def main(argv: list[str] | None = None) -> int:
     driver = chromium_driver(args.width, args.height)
     try:
         open_ui(driver, args.url)
-        frame_id = assess_gallery_frame(driver, args.frame_id, args.group)
+        shown = (assess_stream(driver, args.stream) if args.stream
+                 else f"frame {assess_gallery_frame(driver, args.frame_id, args.group)}")
         out = save_screenshot(driver, args.out)
     finally:
         driver.quit()
-    print(f"frame {frame_id}: {out}")
+    print(f"{shown}: {out}")
     return 0
 
 

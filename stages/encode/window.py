@@ -164,25 +164,37 @@ def detection_delay(run_in: pd.DataFrame, run_out: pd.DataFrame, false_alarm: fl
     return out
 
 
+def _finite(familiarity) -> float:
+    try:
+        value = float(familiarity)
+    except (TypeError, ValueError):
+        raise ValueError(f"familiarity must be a number, got {familiarity!r}") from None
+    if not np.isfinite(value):
+        raise ValueError(f"familiarity must be finite, got {familiarity!r}")
+    return value
+
+
 class StreamWindow:
     """A live stream's window (:func:`running_scores`, one frame at a time): the aggregate of its last
     ``n`` familiarities and its verdict against ``threshold`` (:func:`alarm_threshold` of calibrate
-    paths). ``reference``: the calibrate familiarities, for the ``ks`` aggregate."""
+    paths). ``reference``: the calibrate familiarities, for the ``ks`` aggregate. ``history``: the
+    familiarities of the stream's frames before this window was made, oldest first (a client that keeps
+    its stream itself, e.g. the UI over a stateless service); only the last n − 1 can matter."""
 
-    def __init__(self, n: int, threshold: float, name: str = "mean", reference: np.ndarray | None = None) -> None:
+    def __init__(self, n: int, threshold: float, name: str = "mean", reference: np.ndarray | None = None,
+                 history=()) -> None:
         if n < 1:
             raise ValueError(f"window length must be ≥ 1, got {n}")
         aggregate(np.zeros(1), name, reference)                 # an unknown name or a missing reference: now
         self.n, self.threshold, self.name = int(n), float(threshold), name
         self.reference = None if reference is None else np.asarray(reference, np.float64)
-        self._last: list[float] = []
+        self._last: list[float] = [_finite(f) for f in history][-(self.n - 1):] if self.n > 1 else []
 
     def update(self, familiarity: float) -> dict:
         """Add one frame's familiarity; the window's verdict after it."""
-        if not np.isfinite(familiarity):
-            raise ValueError(f"familiarity must be finite, got {familiarity!r}")
-        self._last = (self._last + [float(familiarity)])[-self.n:]
+        self._last = (self._last + [_finite(familiarity)])[-self.n:]
         score = aggregate(np.asarray(self._last), self.name, self.reference)
         return {"frames": len(self._last), "partial": len(self._last) < self.n,
                 "mean_familiarity": float(np.mean(self._last)), "aggregate": self.name, "score": score,
+                "threshold": self.threshold,
                 "verdict": "familiar environment" if score >= self.threshold else "unfamiliar environment"}

@@ -281,12 +281,14 @@ class OnlineAssessor:
             out.append(d)
         return out, embedding
 
-    def stream_window(self) -> "window.StreamWindow":
-        """A new stream's window (its length, aggregate and threshold chosen by encode_obstacles; the KS
-        aggregate's reference is the calibrate frames' familiarity)."""
+    def stream_window(self, history=()) -> "window.StreamWindow":
+        """A stream's window (its length, aggregate and threshold chosen by encode_obstacles; the KS
+        aggregate's reference is the calibrate frames' familiarity), new or resumed from ``history``
+        (the stream's earlier familiarities, oldest first)."""
         nv = self.novelty
         return window.StreamWindow(nv.window, nv.window_threshold, nv.window_aggregate,
-                                   nv.familiarity_reference if nv.familiarity_reference.size else None)
+                                   nv.familiarity_reference if nv.familiarity_reference.size else None,
+                                   history)
 
     def ingest(self, image: np.ndarray, correct: bool, note: str = "") -> int:
         """Add an assessed frame with its true outcome to the memory bank (the store); returns its id.

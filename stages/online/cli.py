@@ -53,10 +53,12 @@ output, one JSON object per line and frame:
   familiarity            the familiarity score (higher = more familiar; stages.encode.novelty): the
                          frame is familiar when it is ≥ thresholds.min_familiarity and it has similar
                          stored experiences
-  window                 the stream's verdict: the mean familiarity of its last N frames (a
-                         directory is one stream in file-name order, a parquet file one stream per
-                         path; partial while fewer than N frames), "familiar environment" or
-                         "unfamiliar environment"
+  window                 the stream's verdict over its last N frames (a directory is one stream in
+                         file-name order, a parquet file one stream per path; partial while fewer
+                         than N frames): their familiarities aggregated as encode_obstacles chose
+                         (aggregate "mean", or "ks": log p of a KS test against the calibrate
+                         frames), score, threshold and "familiar environment" or "unfamiliar
+                         environment"
   thresholds             the analyzer's min_similar, min_familiarity and min_expected_accuracy
   error                  instead of the above when a frame cannot be assessed (exit code 1)
 

@@ -1,7 +1,7 @@
 """``caml serve``: the competency assessment as a web service and the Competency UI (FastAPI).
 
 Routes: ``GET /`` (the UI, static files under /static), ``GET /health``, ``POST /assess`` (an image
-upload), ``POST /labels`` and ``POST /experiences`` (the Element Ingester), ``GET /gallery`` and
+upload; with the stream's earlier familiarities, the stream's window verdict too), ``POST /labels`` and ``POST /experiences`` (the Element Ingester), ``GET /gallery`` and
 ``GET /gallery/{frame_id}.png`` (example frames of the recordings), ``GET /pursuit`` (the pursuit
 agent's page) with ``GET /pursuit/games/{game_id}.json`` and ``.gif`` (a test game's competency
 readout and its replay, from predict_pursuit's artifacts), OpenAPI docs at ``/docs``.
@@ -14,6 +14,7 @@ the served checkout's ``dvc.lock`` (stages.online.trust); /health and every asse
 from __future__ import annotations
 
 import gc
+import math
 import os
 import threading
 from pathlib import Path
@@ -36,12 +37,39 @@ STATIC = Path(__file__).parent / "static"
 GALLERY_FRAMES = Path("data/simulate/obstacle_frames.parquet")
 GALLERY_ROLES = Path("data/predict/obstacle_assessments.parquet")
 ACCEPTED_TYPES = {"image/png", "image/jpeg", "application/octet-stream"}
+MAX_STREAM_HISTORY = 10_000
 
 
 class LabelIn(BaseModel):
     target: str = Field(pattern="^(topic|experience)$", description="'topic' or 'experience'")
     target_id: int = Field(ge=0, description="topic index, or the stored experience's frame id / store id")
     label: str = Field(min_length=1, max_length=80)
+
+
+def parse_stream_history(text: str) -> list[float]:
+    """The ``stream_familiarity`` form field: a JSON list of at most MAX_STREAM_HISTORY finite numbers;
+    anything else is a 422 that names the field."""
+    import json
+
+    try:
+        values = json.loads(text)
+    except ValueError:
+        raise HTTPException(422, "stream_familiarity: not JSON (send a list of numbers, e.g. [0.1, -0.3])") from None
+    if not isinstance(values, list):
+        raise HTTPException(422, f"stream_familiarity: a JSON list of numbers, got {type(values).__name__}")
+    if len(values) > MAX_STREAM_HISTORY:
+        raise HTTPException(422, f"stream_familiarity: {len(values)} values, at most {MAX_STREAM_HISTORY} "
+                                 "(only the window's last frames count)")
+    def finite(v) -> bool:
+        try:
+            return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
+        except OverflowError:           # an integer too large for a float
+            return False
+
+    bad = [v for v in values if not finite(v)]
+    if bad:
+        raise HTTPException(422, f"stream_familiarity: {len(bad)} value(s) not a finite number, e.g. {str(bad[0])[:40]}")
+    return [float(v) for v in values]
 
 
 def gallery_examples(root: Path, per_group: int = 6, seed: int = 0) -> list[dict]:
@@ -118,14 +146,25 @@ def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | No
     def health() -> dict:
         return {"status": "ok", "encoder_version": assessor.encoder_version,
                 "stored_experiences": assessor.n_stored, "ingested": assessor.n_ingested,
-                "artifacts": dict(assessor.artifacts), "writes": "token required" if token else "open"}
+                "artifacts": dict(assessor.artifacts), "writes": "token required" if token else "open",
+                "window": {"frames": assessor.novelty.window, "aggregate": assessor.novelty.window_aggregate,
+                           "threshold": assessor.novelty.window_threshold}}
 
     @app.post("/assess")
-    async def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame")) -> dict:
+    async def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame"),
+                     stream_familiarity: str | None = Form(
+                         None, description="the familiarities of the stream's earlier frames, oldest first, "
+                                           "as a JSON list: the answer then carries the stream's window verdict")
+                     ) -> dict:
+        history = None if stream_familiarity is None else parse_stream_history(stream_familiarity)
         # decoding in the thread pool, the assessment in the batcher's thread: the event loop (and
         # /health) never waits on either
         arr = await run_in_threadpool(_read_image, image)
-        return await batcher.submit(arr)
+        a = await batcher.submit(arr)
+        if history is None:
+            return a
+        # the service keeps no stream state (any worker may answer any frame): the client sends it
+        return {**a, "window": assessor.stream_window(history).update(a["familiarity"])}
 
     @app.post("/labels")
     def labels(body: LabelIn) -> dict:

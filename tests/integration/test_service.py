@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import collections
 import io
+import json
 import math
 import os
 import signal
@@ -221,6 +222,38 @@ def test_malformed_uploads_are_4xx_with_a_message(server, frames):
         assert r.status_code == 200, r.text
         assert r.json()["decision"] in ("continue normal operation", "manual override recommended")
 
+
+
+def test_a_stream_sent_with_its_history_gets_the_streams_window_verdict(tiny_obstacle_repo, server, tmp_path):
+    """The service keeps no stream: a client sends the familiarities of its stream's earlier frames and
+    gets the window verdict that the stream's own window (as in `caml assess DIR`) gives; a malformed
+    history is a 422 naming the field."""
+    from stages.online.assessor import OnlineAssessor
+
+    t = pq.read_table(tiny_obstacle_repo / "data/simulate/obstacle_frames.parquet",
+                      columns=["world", "path", "step", "png"]).to_pandas()
+    key = t[["world", "path"]].drop_duplicates().iloc[0]
+    one_path = t[(t["world"] == key["world"]) & (t["path"] == key["path"])].sort_values("step")
+    expected = OnlineAssessor(tiny_obstacle_repo, tmp_path / "store.sqlite").stream_window()
+    history: list[float] = []
+    with httpx.Client(base_url=server, timeout=60) as client:
+        plain = client.post("/assess", files={"image": ("f.png", one_path["png"].iloc[0], "image/png")})
+        assert plain.status_code == 200 and "window" not in plain.json()      # no history sent, no window
+        for png in one_path["png"]:
+            r = client.post("/assess", files={"image": ("f.png", png, "image/png")},
+                            data={"stream_familiarity": json.dumps(history)})
+            assert r.status_code == 200, r.text
+            a = r.json()
+            assert a["window"] == pytest.approx(expected.update(a["familiarity"]))
+            history.append(a["familiarity"])
+        assert a["window"]["frames"] == min(len(one_path), expected.n)
+        assert a["window"]["partial"] == (len(one_path) < expected.n)
+        for bad, says in (("not json", "not JSON"), ('{"a": 1}', "a JSON list"), ("[0.1, \"x\"]", "finite"),
+                          ("[NaN]", "finite"), ("[true]", "finite"), ("[1e999]", "finite"),
+                          (f"[{10 ** 400}]", "finite"), (json.dumps([0.0] * 10_001), "at most")):
+            r = client.post("/assess", files={"image": ("f.png", one_path["png"].iloc[0], "image/png")},
+                            data={"stream_familiarity": bad})
+            assert r.status_code == 422 and "stream_familiarity" in r.json()["detail"] and says in r.json()["detail"], r.text
 
 # -- concurrency -------------------------------------------------------------------------------
 def test_50_concurrent_clients_for_30_s_get_no_error(server, frames):

@@ -1,14 +1,16 @@
 """The Competency UI in a real browser: headless Chromium (Selenium) against the real ``caml serve``.
 
 The server runs as a subprocess on the tiny pipeline's artifacts; the page's rendered fields must be
-the API's answer for the same bytes (an uploaded frame, a gallery frame the analyzer overrides, and a
-broken upload whose 4xx message must appear in the error box). The last view is saved as a
+the API's answer for the same bytes (an uploaded frame, a gallery frame the analyzer overrides, a
+broken upload whose 4xx message must appear in the error box, and a stream of frames whose window
+verdict must be the API's for the same frames sent with their history). The last view is saved as a
 screenshot in the test's temp dir. Needs Debian's chromium and chromium-driver (scripts/install-system-deps.sh).
 """
 from __future__ import annotations
 
 import base64
 import importlib.util
+import json
 import re
 from pathlib import Path
 
@@ -166,6 +168,31 @@ def test_ui_renders_the_api_assessment(tiny_obstacle_repo, server, browser, tmp_
     right = answers[pick["frame_id"]]["ml_decision"] == pick["truth"]
     assert ("ML right" if right else "ML wrong") in truth
     assert _same_percent(_text(browser, "expected-accuracy"), answers[pick["frame_id"]]["expected_accuracy"])
+
+    # several files chosen at once: a new stream in file-name order, its window verdict beside the
+    # frame's familiarity, the one the API gives the same frames sent with their stream's history
+    n_window = httpx.get(f"{server}/health", timeout=10).json()["window"]["frames"]
+    names = ["002_c.png", "000_a.png", "001_b.png"]
+    for name, png_i in zip(names, frames.column("png").to_pylist()[3:6]):
+        (tmp_path / name).write_bytes(png_i)
+    history, windows = [], []
+    for name in sorted(names):
+        resp = httpx.post(f"{server}/assess", files={"image": (name, (tmp_path / name).read_bytes(), "image/png")},
+                          data={"stream_familiarity": json.dumps(history)}, timeout=30)
+        assert resp.status_code == 200, resp.text
+        history.append(resp.json()["familiarity"])
+        windows.append(resp.json()["window"])
+    browser.find_element(By.ID, "file").send_keys("\n".join(str(tmp_path / n) for n in names))
+    ui.wait_for_assessment(browser, "upload:002_c.png", UI_TIMEOUT_S)
+    assert _text(browser, "stream-count") == "Stream: 3 frames"
+    shown_window = _text(browser, "window")
+    assert windows[-1]["verdict"] in shown_window and f"{windows[-1]['frames']} of {n_window}" in shown_window
+    assert ("partial window" in shown_window) == windows[-1]["partial"]
+    browser.find_element(By.ID, "stream-reset").click()
+    assert _text(browser, "stream-count") == "Stream: no frames yet" and "new stream" in _text(browser, "window")
+    browser.find_element(By.ID, "file").send_keys(str(tmp_path / "001_b.png"))
+    ui.wait_for_assessment(browser, "upload:001_b.png", UI_TIMEOUT_S)
+    assert f"1 of {n_window}" in _text(browser, "window") and _text(browser, "stream-count") == "Stream: 1 frame"
 
     # no script errors along the way (the 4xx of the broken upload is a network entry, expected)
     script_errors = [e for e in browser.get_log("browser") if e.get("source") == "javascript"]

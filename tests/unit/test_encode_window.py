@@ -63,6 +63,23 @@ def test_stream_window_is_the_running_mean_one_frame_at_a_time():
         stream.update(float("nan"))
 
 
+
+def test_a_stream_resumed_from_its_history_gives_the_verdicts_of_the_whole_stream():
+    """A stateless client (the UI) sends its stream's earlier familiarities with each frame: the window
+    made from that history answers as the window that saw every frame, for both aggregates."""
+    rng = np.random.default_rng(8)
+    ref, score = rng.normal(size=200), rng.normal(-0.5, 1.0, size=25)
+    for name in ("mean", "ks"):
+        whole = window.StreamWindow(6, -2.0, name, ref)
+        expect = [whole.update(s) for s in score]
+        resumed = [window.StreamWindow(6, -2.0, name, ref, history=score[:i]).update(s) for i, s in enumerate(score)]
+        assert resumed == expect
+    assert window.StreamWindow(1, 0.0, history=[1.0, 2.0]).update(0.5)["frames"] == 1
+    with pytest.raises(ValueError, match="must be a number"):
+        window.StreamWindow(6, 0.0, history=[0.1, "x"])
+    with pytest.raises(ValueError, match="finite"):
+        window.StreamWindow(6, 0.0, history=[float("inf")])
+
 def test_running_ks_is_the_ks_of_each_steps_last_frames_and_the_stream_gives_the_same():
     rng = np.random.default_rng(5)
     ref = rng.normal(size=300)

@@ -1,4 +1,5 @@
-/* The Competency UI: one frame in (drop, file picker or gallery), its competency assessment out.
+/* The Competency UI: one frame in (drop, file picker or gallery), its competency assessment out; the
+   frames assessed form one stream, whose window verdict is shown beside the frame's familiarity.
    Plain DOM, no dependencies. The API: POST /assess, GET /gallery, GET /gallery/{id}.png, GET /health. */
 "use strict";
 
@@ -11,6 +12,13 @@ const MAX_STRATEGIES = 3;   // the similar experiences' strategies listed (the r
 const $ = (sel) => document.querySelector(sel);
 let requestSeq = 0;          // only the latest request's answer is shown
 let imageUrl = null;
+/* The stream: the service keeps none (any worker may answer), so the page keeps its frames'
+   familiarities and sends them with each frame. Only an answer that is shown joins the stream. */
+let stream = [];             // familiarities of the current stream's frames, oldest first
+let streamEpoch = 0;         // bumped by "New stream": an answer to an older stream's request stays out
+let sequenceRun = 0;         // bumped by any new input: a running several-file stream stops
+let windowFrames = null;     // the window's length N (GET /health); until known, the whole stream is sent
+const MAX_HISTORY = 1000;
 
 /* -- small helpers ------------------------------------------------------------------------- */
 function el(tag, attrs, ...children) {
@@ -122,8 +130,11 @@ async function assess(blob, filename, meta) {
   markSelected(meta ? meta.frame_id : null);
   showImage(blob, meta ? `Frame ${meta.frame_id} · ${meta.group}` : filename);
   showLoading();
+  const epoch = streamEpoch;
   const form = new FormData();
   form.append("image", blob, filename);
+  const keep = windowFrames ? Math.max(0, windowFrames - 1) : MAX_HISTORY;   // older frames cannot count
+  form.append("stream_familiarity", JSON.stringify(keep ? stream.slice(-keep) : []));
   let resp;
   try {
     resp = await fetch("/assess", { method: "POST", body: form });
@@ -154,8 +165,46 @@ async function assess(blob, filename, meta) {
     clearResult();
     return;
   }
+  if (epoch === streamEpoch && Number.isFinite(a.familiarity)) {
+    stream.push(a.familiarity);
+    if (stream.length > MAX_HISTORY) stream = stream.slice(-MAX_HISTORY);
+  }
   render(a, meta);
+  renderStreamCount();
   setState("done");
+}
+
+/* -- the stream ---------------------------------------------------------------------------- */
+function renderStreamCount() {
+  const k = stream.length;
+  $("#stream-count").textContent = k ? `Stream: ${k} ${k === 1 ? "frame" : "frames"}` : "Stream: no frames yet";
+}
+
+function newStream() {
+  stream = [];
+  streamEpoch += 1;
+  renderStreamCount();
+  fill("#window", el("span", { class: "muted", text: "— (a new stream)" }));
+}
+
+/* the window's verdict: the stream's last N frames (fewer at its start: a partial window) */
+function renderWindow(w) {
+  if (!w) {
+    fill("#window", el("span", { class: "muted", text: "—" }));
+    return;
+  }
+  const familiar = w.verdict === "familiar environment";
+  const n = windowFrames || w.frames;
+  const how = w.aggregate === "ks"
+    ? `KS test of its familiarities against the train world's: log p ${Number(w.score).toFixed(1)}, alarm below ${Number(w.threshold).toFixed(1)}`
+    : `mean familiarity ${Number(w.score).toFixed(2)}, alarm below ${Number(w.threshold).toFixed(2)}`;
+  fill("#window",
+    el("h3", { text: "The environment (this stream)" }),
+    el("div", { class: "window-verdict" },
+      badge(w.verdict, familiar ? "good" : "bad"),
+      w.partial ? badge("partial window", "expr low") : null),
+    el("p", { class: "kv" }, "last ", el("strong", { text: `${w.frames} of ${n}` }), " frames"),
+    el("p", { class: "note", text: how }));
 }
 
 /* no assessment to show (the request failed): no stale fields of an earlier frame either */
@@ -164,7 +213,7 @@ function clearResult() {
   d.className = "panel decision";
   fill(d.querySelector(".decision-text"), "—");
   fill(d.querySelector(".decision-reasons"));
-  for (const id of ["#ml-decision", "#expected-accuracy", "#truth", "#familiarity", "#strategy", "#conditions"]) {
+  for (const id of ["#ml-decision", "#expected-accuracy", "#truth", "#familiarity", "#window", "#strategy", "#conditions"]) {
     fill(id, el("span", { class: "muted", text: "—" }));
   }
   fill("#statements", el("li", { class: "muted", text: "—" }));
@@ -178,6 +227,7 @@ function render(a, meta) {
   renderTruth(a, meta);
   renderPerformance(a);
   renderFamiliarity(a);
+  renderWindow(a.window);
   renderStrategy(a);
   renderConditions(a);
   fill("#statements", (a.statements || []).map((s) => el("li", { text: s })));
@@ -301,10 +351,21 @@ function renderArtifacts(h) {
 }
 
 /* -- input: drop zone, file picker -------------------------------------------------------- */
-function handleFiles(files) {
-  const file = files && files[0];
-  if (!file) return;
-  assess(file, file.name || "upload.png", null);
+async function handleFiles(files) {
+  const list = Array.from(files || []);
+  const run = ++sequenceRun;
+  if (list.length === 1) {
+    assess(list[0], list[0].name || "upload.png", null);
+    return;
+  }
+  if (!list.length) return;
+  // several frames: a new stream, one frame after the other in file-name order (as `caml assess DIR`)
+  list.sort((x, y) => (x.name < y.name ? -1 : x.name > y.name ? 1 : 0));
+  newStream();
+  for (const file of list) {
+    if (run !== sequenceRun) return;          // the user moved on: stop here
+    await assess(file, file.name || "upload.png", null);
+  }
 }
 
 function setupImage() {
@@ -330,7 +391,8 @@ function setupDrop() {
   drop.addEventListener("click", (e) => {
     if (!e.target.closest("label, input")) file.click();
   });
-  file.addEventListener("change", () => { handleFiles(file.files); file.value = ""; });
+  file.addEventListener("change", () => { const files = Array.from(file.files); file.value = ""; handleFiles(files); });
+  $("#stream-reset").addEventListener("click", () => { sequenceRun += 1; newStream(); });
   // a frame dropped beside the zone should not navigate away from the page
   window.addEventListener("dragover", (e) => e.preventDefault());
   window.addEventListener("drop", (e) => e.preventDefault());
@@ -338,6 +400,7 @@ function setupDrop() {
 
 /* -- the gallery --------------------------------------------------------------------------- */
 async function openGalleryItem(meta) {
+  sequenceRun += 1;
   let resp;
   try {
     resp = await fetch(`/gallery/${meta.frame_id}.png`);
@@ -408,6 +471,7 @@ async function loadHealth() {
     if (!resp.ok) return;
     const h = await resp.json();
     $("#health").textContent = `encoder ${h.encoder_version} · ${h.stored_experiences} stored experiences`;
+    if (h.window && Number.isInteger(h.window.frames) && h.window.frames >= 1) windowFrames = h.window.frames;
   } catch (_) { /* the assessment itself reports an unreachable service */ }
 }
 
