@@ -500,6 +500,26 @@ def familiarity_window(src: Sources) -> str:
                   "holdout paths that alarm"], drows))
 
 
+@table("unseen_shifts")
+def unseen_shifts(src: Sources) -> str:
+    t = src.csv("plots/encode_obstacles/unseen_shifts.csv", ("world", "differs_by", "frames", "accuracy",
+                                                              "holdout_accuracy", "unfamiliar_share",
+                                                              "auroc_familiarity", "auroc_msp", "continue_share"))
+    maybe = lambda v, fmt: DASH if pd.isna(v) else fmt(v)  # noqa: E731
+    rows = [[r["world"], r["differs_by"], n(r["frames"]), maybe(r["accuracy"], pct),
+             pct(r["unfamiliar_share"]), f3(r["auroc_familiarity"]), f3(r["auroc_msp"]),
+             maybe(r["familiarity_minus_msp"], lambda v: f"{v:+.3f} [{r['ci_low']:+.3f}, {r['ci_high']:+.3f}]"),
+             maybe(r["window10_unfamiliar_paths"], pct), pct(r["continue_share"]),
+             maybe(r["accuracy_on_continue"], pct)] for _, r in t.iterrows()]
+    ref = t.iloc[0]
+    return (md(["world", "differs from the train world by", "frames", "classifier accuracy", "flagged unfamiliar",
+                "familiarity AUROC", "MSP AUROC", "familiarity − MSP", "paths whose window alarms",
+                "analyzer continues", "accuracy when it continues"], rows)
+            + f"\n\nHeld-out train-world frames (the reference): accuracy {pct(ref['holdout_accuracy'])}, "
+              f"flagged unfamiliar {pct(ref['holdout_unfamiliar_share'])}, paths whose window alarms "
+              f"{maybe(ref['holdout_window10_unfamiliar_paths'], pct)}.")
+
+
 @table("familiarity_ablation")
 def familiarity_ablation(src: Sources) -> str:
     t = src.csv("plots/encode_obstacles/novelty_ablation.csv", ("variant", "channels"))

@@ -1,0 +1,196 @@
+#!/usr/bin/env python
+"""A new user's check of the competency system on shifts nobody chose anything on.
+
+Issue 20 asks that familiarity follow what the classifier has not seen, not only the test world.
+This renders worlds with the project's own simulator (the stage's functions, a seed no stage uses)
+that differ from the train world in one scene factor, a control that differs in none (a fresh train
+world: only its layout and paths are new), and takes crops of real photographs (scikit-learn's two
+sample photos). Each frame goes through the online assessment (`caml assess`'s OnlineAssessor)
+on the default artifacts; the held-out train-world frames (role ``holdout``) are the reference.
+
+Per world it prints and writes: the classifier's accuracy (rendered worlds: the LiDAR truth), the
+share of frames flagged unfamiliar, familiarity AUROC against holdout (world = positive for
+"unfamiliar", i.e. lower familiarity) beside the softmax's (MSP), their paired difference with a 95 %
+interval over paths, the share of paths whose 10-frame window (the stream verdict, as
+`caml assess DIR`) says "unfamiliar environment" at least once, and the analyzer's passes
+("continue normal operation": share and accuracy). Nothing here is chosen: no param reads these
+frames, and the stages never see them.
+
+    python scripts/unseen_shifts.py [--paths 40] [--out plots/encode_obstacles/unseen_shifts.csv]
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import itertools
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+import numpy as np  # noqa: E402
+import pandas as pd  # noqa: E402
+import pyarrow.parquet as pq  # noqa: E402
+
+from stages.bootstrap import paired_auroc_difference, weighted_auroc  # noqa: E402
+from stages.params import ObstacleWorldParams, load_params  # noqa: E402
+from stages.predict.obstacles.assess import CONTINUE  # noqa: E402
+
+OUT = Path("plots/encode_obstacles/unseen_shifts.csv")
+SEED_OFFSET = 7919          # a seed no stage uses: new layouts and paths
+WINDOW_FRAMES = 10          # the window the issue reports (each path's first N frames)
+
+
+def worlds(params: ObstacleWorldParams) -> dict[str, tuple[str, dict]]:
+    """name -> (what differs from the train world, the train layout's fields that change)."""
+    return {
+        "control_new_train_layout": ("nothing but a new layout and new paths", {}),
+        "gravel_ground": ("a ground no world shows (gravel)", {"ground": "gravel"}),
+        "test_kinds_on_train_ground": ("the test world's obstacle kinds on the train ground",
+                                       {"kinds": list(params.test.kinds)}),
+        "test_kinds_on_gravel": ("the test world's obstacle kinds on gravel",
+                                 {"kinds": list(params.test.kinds), "ground": "gravel"}),
+    }
+
+
+def render_world(params: ObstacleWorldParams, changes: dict, n_paths: int) -> pd.DataFrame:
+    """The frames of a train-world variant (``changes`` to its layout), as simulate_obstacles renders."""
+    from stages.simulate.frames import build_world, render_group
+
+    layout_params = dataclasses.replace(params.train, n_paths=n_paths, fault_paths_per_mode=0,
+                                        condition="none", condition_share=1.0, **changes)
+    p = dataclasses.replace(params, seed=params.seed + SEED_OFFSET, train=layout_params)
+    layout, paths = build_world("train", p)
+    tables = [render_group(layout, list(run), prop, p, 0).to_pandas()
+              for prop, run in itertools.groupby(paths, key=lambda q: q.property)]
+    return pd.concat(tables, ignore_index=True)[["path", "step", "property", "blocked", "png"]]
+
+
+def photo_crops(size: int) -> list[np.ndarray]:
+    """Square crops of scikit-learn's two sample photographs (a whole-height crop, then 2 × 2 and 3 × 3
+    grids), resized to the camera's frame size with OpenCV's area filter."""
+    import cv2
+    from sklearn.datasets import load_sample_images
+
+    out = []
+    for img in load_sample_images().images:
+        h, w = img.shape[:2]
+        for k in (1, 2, 3):
+            side = min(h, w) // k
+            for y in np.linspace(0, h - side, k).astype(int):
+                for x in np.linspace(0, w - side, k + 1 if k == 1 else k).astype(int):
+                    out.append(cv2.resize(img[y:y + side, x:x + side], (size, size), interpolation=cv2.INTER_AREA))
+    return out
+
+
+def assess(assessor, images: list[np.ndarray], batch: int = 64) -> list[dict]:
+    out = []
+    for lo in range(0, len(images), batch):
+        out += assessor.assess_images(np.stack(images[lo:lo + batch]))
+    return out
+
+
+def holdout_reference(root: Path) -> pd.DataFrame:
+    """The held-out train-world frames' familiarity, softmax, correctness and decision (the stages')."""
+    roles = pq.read_table(root / "data/predict/obstacle_assessments.parquet",
+                          columns=["frame_id", "role", "correct", "decision", "familiar"]).to_pandas()
+    fam = pq.read_table(root / "data/encode/obstacle_familiarity.parquet",
+                        columns=["frame_id", "familiarity", "msp"]).to_pandas()
+    frames = pq.read_table(root / "data/simulate/obstacle_frames.parquet",
+                           columns=["frame_id", "world", "path", "step"]).to_pandas()
+    d = roles[roles["role"] == "holdout"].merge(fam, on="frame_id").merge(frames, on="frame_id")
+    d["group"] = "holdout/" + d["world"] + "/" + d["path"].astype(str)
+    return d
+
+
+def window_flagged(assessor, d: pd.DataFrame) -> float:
+    """Share of paths whose window says "unfamiliar environment" within their first WINDOW_FRAMES frames."""
+    flagged = []
+    for _, g in d.sort_values(["group", "step"]).groupby("group", sort=False):
+        w = assessor.stream_window()
+        verdicts = [w.update(f)["verdict"] for f in g["familiarity"].head(WINDOW_FRAMES)]
+        flagged.append("unfamiliar environment" in verdicts)
+    return float(np.mean(flagged))
+
+
+def summarise(name: str, changes: str, d: pd.DataFrame, ref: pd.DataFrame, assessor, labelled: bool,
+              streams: bool) -> dict:
+    both = pd.concat([d.assign(shifted=True), ref.assign(shifted=False)], ignore_index=True)
+    # positive = the shifted frame; a score that says "familiar" high must rank it low: use −score
+    y = both["shifted"].to_numpy()
+    fam, msp = -both["familiarity"].to_numpy(), -both["msp"].to_numpy()
+    diff = paired_auroc_difference(y, fam, msp, both["group"].to_numpy(), seed=0)
+    one = np.ones(len(y))
+    passed = d["decision"] == CONTINUE
+    r4 = lambda x: None if x is None or not np.isfinite(x) else round(float(x), 4)  # noqa: E731
+    return {
+        "world": name, "differs_by": changes, "frames": len(d), "paths": d["group"].nunique(),
+        "accuracy": r4(d["correct"].mean()) if labelled else None,
+        "holdout_accuracy": r4(ref["correct"].mean()),
+        "unfamiliar_share": r4((~d["familiar"]).mean()),
+        "holdout_unfamiliar_share": r4((~ref["familiar"]).mean()),
+        "auroc_familiarity": r4(weighted_auroc(y, fam, one)[0]),
+        "auroc_msp": r4(weighted_auroc(y, msp, one)[0]),
+        "familiarity_minus_msp": diff.get("mean"), "ci_low": diff.get("ci_low"), "ci_high": diff.get("ci_high"),
+        "window10_unfamiliar_paths": r4(window_flagged(assessor, d)) if streams else None,
+        "holdout_window10_unfamiliar_paths": r4(window_flagged(assessor, ref)) if streams else None,
+        "continue_share": r4(passed.mean()),
+        "accuracy_on_continue": r4(d.loc[passed, "correct"].mean()) if labelled and passed.any() else None,
+    }
+
+
+def frame_table(answers: list[dict], meta: pd.DataFrame | None, prefix: str) -> pd.DataFrame:
+    d = pd.DataFrame({"familiarity": [a["familiarity"] for a in answers],
+                      "msp": [max(a["p_blocked"], 1 - a["p_blocked"]) for a in answers],
+                      "familiar": [bool(a["familiar"]) for a in answers],
+                      "decision": [a["decision"] for a in answers],
+                      "ml_blocked": [a["ml_decision"] == "blocked" for a in answers]})
+    if meta is None:                       # photographs: no truth, one group per crop
+        d["group"], d["step"], d["correct"] = [f"{prefix}/{i}" for i in range(len(d))], 0, np.nan
+        return d
+    d["group"] = prefix + "/" + meta["path"].astype(str).to_numpy()
+    d["step"] = meta["step"].to_numpy()
+    d["correct"] = (d["ml_blocked"] == meta["blocked"].to_numpy()).astype(float)
+    return d
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--root", type=Path, default=Path("."), help="the checkout whose data/ holds the artifacts")
+    ap.add_argument("--paths", type=int, default=40, help="paths per rendered world (default %(default)s)")
+    ap.add_argument("--out", type=Path, default=OUT)
+    args = ap.parse_args(argv)
+    if args.paths < 1:
+        ap.error("--paths must be ≥ 1")
+    from stages.online.assessor import OnlineAssessor, decode_image
+
+    params = load_params(ObstacleWorldParams, "simulate.obstacles", args.root / "params.yaml")
+    with tempfile.TemporaryDirectory() as tmp:
+        assessor = OnlineAssessor(args.root, Path(tmp) / "store.sqlite")   # an empty store: the stages' bank only
+        ref = holdout_reference(args.root)
+        rows = []
+        for name, (changes, fields) in worlds(params).items():
+            frames = render_world(params, fields, args.paths)
+            images = [decode_image(p, assessor.image_size) for p in frames["png"]]
+            d = frame_table(assess(assessor, images), frames, name)
+            rows.append(summarise(name, changes, d, ref, assessor, labelled=True, streams=True))
+            print(rows[-1], flush=True)
+        crops = photo_crops(assessor.image_size)
+        d = frame_table(assess(assessor, crops), None, "photographs")
+        rows.append(summarise("photographs", "real photographs (scikit-learn's china.jpg, flower.jpg), square crops",
+                              d, ref, assessor, labelled=False, streams=False))
+        print(rows[-1], flush=True)
+    table = pd.DataFrame(rows)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp_out = args.out.with_suffix(".csv.tmp")
+    table.to_csv(tmp_out, index=False)
+    os.replace(tmp_out, args.out)          # a killed run leaves the previous table, not half of one
+    print(table.drop(columns=["differs_by"]).to_string(index=False))
+    print(f"→ {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
