@@ -520,6 +520,22 @@ def unseen_shifts(src: Sources) -> str:
               f"{maybe(ref['holdout_window10_unfamiliar_paths'], pct)}.")
 
 
+@table("unseen_shifts_failure")
+def unseen_shifts_failure(src: Sources) -> str:
+    t = src.csv("plots/encode_obstacles/unseen_shifts.csv", ("world", "frames", "accuracy", "errors",
+                                                              "failure_auroc_competency", "failure_auroc_msp",
+                                                              "failure_competency_minus_msp", "failure_ci_low",
+                                                              "failure_ci_high", "ece_expected_accuracy",
+                                                              "mean_expected_accuracy"))
+    t = t[t["accuracy"].notna()]
+    rows = [[r["world"], n(r["frames"]), n(r["errors"]), pct(r["accuracy"]), pct(r["mean_expected_accuracy"]),
+             f3(r["failure_auroc_competency"]), f3(r["failure_auroc_msp"]),
+             f"{r['failure_competency_minus_msp']:+.3f} [{r['failure_ci_low']:+.3f}, {r['failure_ci_high']:+.3f}]",
+             f3(r["ece_expected_accuracy"])] for _, r in t.iterrows()]
+    return md(["world", "frames", "classifier errors", "classifier accuracy", "mean expected accuracy",
+               "failure AUROC (competency)", "failure AUROC (MSP)", "competency − MSP", "ECE"], rows)
+
+
 @table("familiarity_ablation")
 def familiarity_ablation(src: Sources) -> str:
     t = src.csv("plots/encode_obstacles/novelty_ablation.csv", ("variant", "channels"))

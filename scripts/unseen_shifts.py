@@ -12,8 +12,10 @@ Per world it prints and writes: the classifier's accuracy (rendered worlds: the 
 share of frames flagged unfamiliar, familiarity AUROC against holdout (world = positive for
 "unfamiliar", i.e. lower familiarity) beside the softmax's (MSP), their paired difference with a 95 %
 interval over paths, the share of paths whose 10-frame window (the stream verdict, as
-`caml assess DIR`) says "unfamiliar environment" at least once, and the analyzer's passes
-("continue normal operation": share and accuracy). Nothing here is chosen: no param reads these
+`caml assess DIR`) says "unfamiliar environment" at least once, the analyzer's passes ("continue
+normal operation": share and accuracy), and failure prediction within the world (issue 21: will the
+classifier be right on this frame?): AUROC of the competency predictor's raw score and of the
+softmax, their paired difference over paths, and the expected accuracy's ECE. Nothing here is chosen: no param reads these
 frames, and the stages never see them.
 
     python scripts/unseen_shifts.py [--paths 40] [--out plots/encode_obstacles/unseen_shifts.csv]
@@ -36,6 +38,7 @@ import pyarrow.parquet as pq  # noqa: E402
 
 from stages.bootstrap import paired_auroc_difference, weighted_auroc  # noqa: E402
 from stages.params import ObstacleWorldParams, load_params  # noqa: E402
+from stages.predict import evaluation  # noqa: E402
 from stages.predict.obstacles.assess import CONTINUE  # noqa: E402
 
 OUT = Path("plots/encode_obstacles/unseen_shifts.csv")
@@ -138,13 +141,31 @@ def summarise(name: str, changes: str, d: pd.DataFrame, ref: pd.DataFrame, asses
         "holdout_window10_unfamiliar_paths": r4(window_flagged(assessor, ref)) if streams else None,
         "continue_share": r4(passed.mean()),
         "accuracy_on_continue": r4(d.loc[passed, "correct"].mean()) if labelled and passed.any() else None,
+        **(failure_prediction(d) if labelled else {}),
     }
+
+
+def failure_prediction(d: pd.DataFrame) -> dict:
+    """Within the world: right vs wrong frames by the competency predictor's raw score and by the
+    softmax (the predict stage's metrics, on these frames), the difference over paths, and ECE."""
+    correct = d["correct"].to_numpy(bool)
+    m = evaluation.failure_scores(correct, {"competency": d["competency_score"].to_numpy(), "msp": d["msp"].to_numpy()},
+                                  {"competency": d["expected_accuracy"].to_numpy()})
+    diff = evaluation.paired_difference(correct, d["competency_score"].to_numpy(), d["msp"].to_numpy(),
+                                        d["group"].to_numpy())
+    return {"errors": int((~correct).sum()), "failure_auroc_competency": m["competency"]["auroc"],
+            "failure_auroc_msp": m["msp"]["auroc"], "failure_competency_minus_msp": diff.get("mean"),
+            "failure_ci_low": diff.get("ci_low"), "failure_ci_high": diff.get("ci_high"),
+            "ece_expected_accuracy": m["competency"]["ece"], "mean_expected_accuracy": round(float(
+                d["expected_accuracy"].mean()), 4)}
 
 
 def frame_table(answers: list[dict], meta: pd.DataFrame | None, prefix: str) -> pd.DataFrame:
     d = pd.DataFrame({"familiarity": [a["familiarity"] for a in answers],
                       "msp": [max(a["p_blocked"], 1 - a["p_blocked"]) for a in answers],
                       "familiar": [bool(a["familiar"]) for a in answers],
+                      "competency_score": [a["competency_score"] for a in answers],
+                      "expected_accuracy": [a["expected_accuracy"] for a in answers],
                       "decision": [a["decision"] for a in answers],
                       "ml_blocked": [a["ml_decision"] == "blocked" for a in answers]})
     if meta is None:                       # photographs: no truth, one group per crop

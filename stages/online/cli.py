@@ -24,6 +24,8 @@ output, one JSON object per line and frame:
   p_blocked, ml_decision the classifier's p(blocked) and its decision (blocked if p ≥ 0.5, else free)
   expected_accuracy      the performance predictor's calibrated P(the classifier is right on this frame)
   suitable               expected_accuracy ≥ the analyzer's threshold
+  competency_score       the performance predictor's score before calibration: rank frames by it
+                         (failure prediction), read expected_accuracy as the probability
   strategy, strategy_label, strategy_probability
                          the predicted strategy (a cluster of the classifier's activations), its
                          name and the predictor's probability

@@ -40,7 +40,15 @@ def test_unseen_shift_table_on_the_tiny_run(tiny_obstacle_repo, tmp_path):
     for col in ("accuracy", "unfamiliar_share", "auroc_familiarity", "auroc_msp", "continue_share"):
         v = table.loc[rendered, col].to_numpy(float)
         assert np.all((v >= 0) & (v <= 1)), (col, v)
+    # failure prediction within a world: its errors are the frames the accuracy misses
+    errors = table.loc[rendered, "errors"].to_numpy(float)
+    np.testing.assert_allclose(errors, np.round(table.loc[rendered, "frames"] * (1 - table.loc[rendered, "accuracy"])))
+    both = table.loc[rendered][(errors > 0) & (errors < table.loc[rendered, "frames"])]
+    for col in ("failure_auroc_competency", "failure_auroc_msp", "ece_expected_accuracy", "mean_expected_accuracy"):
+        v = both[col].to_numpy(float)
+        assert np.all((v >= 0) & (v <= 1)), (col, v)
     assert np.isnan(table.loc["photographs", "accuracy"])            # no truth for a photograph
+    assert np.isnan(table.loc["photographs", "failure_auroc_competency"])
     assert not out.with_suffix(".csv.tmp").exists()
 
 

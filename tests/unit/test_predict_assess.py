@@ -158,9 +158,12 @@ def test_assess_batch_agrees_with_the_predictors_and_thresholds(model, frames, b
     xs = feat.build("topics", frames["topics"])
     xp = perf_matrix(frames, model.prior_accuracy)
     expected = model.performance.calibrated(xp)
+    raw = model.performance.proba(xp)[:, 1]
     sp = model.strategy.proba(xs)
     assert len(batch) == 40
+    assert len(set(raw)) > len(set(expected))     # the raw score keeps what the calibration's steps tie
     for i, a in enumerate(batch):
+        assert a.competency_score == raw[i]       # what failure prediction ranks on, before calibration
         assert a.similar_count == frames["count"][i]
         assert a.familiar == (frames["count"][i] >= 2)
         assert a.expected_accuracy == expected[i]

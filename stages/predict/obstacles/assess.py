@@ -129,6 +129,9 @@ class Assessment:
     statements: tuple[str, ...]
     performance_shap: tuple[float, ...] = ()   # every feature's SHAP value (the performance features' order)
     strategy_shap: tuple[float, ...] = ()      # every topic's SHAP value for the predicted strategy
+    # the performance predictor's own score before calibration: what failure prediction is ranked on
+    # (the calibrated expected_accuracy is a step function with ties), not a probability to read
+    competency_score: float | None = None
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -216,7 +219,8 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
     th = model.thresholds
     familiar = familiar_verdict(count, novel_ok, th.min_similar)
     fam_score = None if ev.familiarity is None else np.asarray(ev.familiarity, np.float64).reshape(-1)
-    expected = model.performance.calibrated(xp, familiar, fam_score)
+    raw = model.performance.proba(xp)[:, 1]
+    expected = model.performance.calibration(raw, familiar, fam_score)   # = .calibrated(xp, …), one pass
     if model.strategy_explainer is None or model.performance_explainer is None:
         model.attach_explainers()
     shap_s = model.strategy_explainer.values(xs, s_idx)
@@ -238,7 +242,7 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
                                                      model.topic_names, model.top_conditions)),
              "decision": decision, "reasons": reasons}
         out.append(Assessment(**a, statements=statements(a, th), performance_shap=tuple(map(float, shap_p[i])),
-                              strategy_shap=tuple(map(float, shap_s[i]))))
+                              strategy_shap=tuple(map(float, shap_s[i])), competency_score=float(raw[i])))
     return out
 
 
