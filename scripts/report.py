@@ -502,7 +502,7 @@ def familiarity_window(src: Sources) -> str:
 
 @table("unseen_shifts")
 def unseen_shifts(src: Sources) -> str:
-    t = src.csv("plots/encode_obstacles/unseen_shifts.csv", ("world", "differs_by", "frames", "accuracy",
+    t = src.csv("plots/checks/unseen_shifts.csv", ("world", "differs_by", "frames", "accuracy",
                                                               "holdout_accuracy", "unfamiliar_share",
                                                               "auroc_familiarity", "auroc_msp", "continue_share"))
     maybe = lambda v, fmt: DASH if pd.isna(v) else fmt(v)  # noqa: E731
@@ -520,9 +520,27 @@ def unseen_shifts(src: Sources) -> str:
               f"{maybe(ref['holdout_window10_unfamiliar_paths'], pct)}.")
 
 
+@table("unseen_shifts_adaptation")
+def unseen_shifts_adaptation(src: Sources) -> str:
+    t = src.csv("plots/checks/unseen_shifts.csv", ("world", "adapt_ingested_frames", "adapt_other_frames",
+                                                              "adapt_familiar_before", "adapt_familiar_after",
+                                                              "adapt_with_history_after", "adapt_continue_before",
+                                                              "adapt_continue_after"))
+    t = t[t["adapt_ingested_frames"].notna()]
+    maybe = lambda v: DASH if pd.isna(v) else pct(v)  # noqa: E731
+    rows = [[r["world"], n(r["adapt_ingested_frames"]), n(r["adapt_other_frames"]),
+             f"{pct(r['adapt_familiar_before'])} → {pct(r['adapt_familiar_after'])}",
+             pct(r["adapt_with_history_after"]),
+             f"{pct(r['adapt_continue_before'])} → {pct(r['adapt_continue_after'])}",
+             f"{maybe(r['adapt_accuracy_on_continue_before'])} → {maybe(r['adapt_accuracy_on_continue_after'])}"]
+            for _, r in t.iterrows()]
+    return md(["world", "frames ingested", "other frames", "familiar", "with a historical accuracy after",
+               "analyzer continues", "accuracy when it continues"], rows)
+
+
 @table("unseen_shifts_failure")
 def unseen_shifts_failure(src: Sources) -> str:
-    t = src.csv("plots/encode_obstacles/unseen_shifts.csv", ("world", "frames", "accuracy", "errors",
+    t = src.csv("plots/checks/unseen_shifts.csv", ("world", "frames", "accuracy", "errors",
                                                               "failure_auroc_competency", "failure_auroc_msp",
                                                               "failure_competency_minus_msp", "failure_ci_low",
                                                               "failure_ci_high", "ece_expected_accuracy",

@@ -15,10 +15,13 @@ interval over paths, the share of paths whose 10-frame window (the stream verdic
 `caml assess DIR`) says "unfamiliar environment" at least once, the analyzer's passes ("continue
 normal operation": share and accuracy), and failure prediction within the world (issue 21: will the
 classifier be right on this frame?): AUROC of the competency predictor's raw score and of the
-softmax, their paired difference over paths, and the expected accuracy's ECE. Nothing here is chosen: no param reads these
+softmax, their paired difference over paths, and the expected accuracy's ECE. Then the user's way
+out (issue 20 §2): ``--adapt-paths`` of the world's paths are ingested with their outcomes, as
+``POST /experiences`` does, into a fresh store, and the world's other paths are assessed again:
+their familiar share, the analyzer's passes and their accuracy, before and after. Nothing here is chosen: no param reads these
 frames, and the stages never see them.
 
-    python scripts/unseen_shifts.py [--paths 40] [--out plots/encode_obstacles/unseen_shifts.csv]
+    python scripts/unseen_shifts.py [--paths 60] [--adapt-paths 10] [--out plots/checks/unseen_shifts.csv]
 """
 from __future__ import annotations
 
@@ -41,7 +44,7 @@ from stages.params import ObstacleWorldParams, load_params  # noqa: E402
 from stages.predict import evaluation  # noqa: E402
 from stages.predict.obstacles.assess import CONTINUE  # noqa: E402
 
-OUT = Path("plots/encode_obstacles/unseen_shifts.csv")
+OUT = Path("plots/checks/unseen_shifts.csv")
 SEED_OFFSET = 7919          # a seed no stage uses: new layouts and paths
 WINDOW_FRAMES = 10          # the window the issue reports (each path's first N frames)
 
@@ -177,14 +180,42 @@ def frame_table(answers: list[dict], meta: pd.DataFrame | None, prefix: str) -> 
     return d
 
 
+def adaptation(root: Path, images: list[np.ndarray], d: pd.DataFrame, n_paths: int) -> dict:
+    """Ingest ``n_paths`` of the world's paths (seeded choice) with their outcomes into a fresh store;
+    the other paths' familiar share, passes and accuracy on passes before and after."""
+    from stages.online.assessor import OnlineAssessor
+
+    groups = np.random.default_rng(0).permutation(np.sort(d["group"].unique()))
+    seen = d["group"].isin(groups[:n_paths]).to_numpy()
+    rest = d[~seen]
+    with tempfile.TemporaryDirectory() as tmp:
+        a = OnlineAssessor(root, Path(tmp) / "store.sqlite")
+        for i in np.flatnonzero(seen):
+            a.ingest(images[i], bool(d["correct"].iloc[i]), "scripts/unseen_shifts.py")
+        after = assess(a, [images[i] for i in np.flatnonzero(~seen)])
+    familiar = np.array([x["familiar"] for x in after])
+    passed = np.array([x["decision"] == CONTINUE for x in after])
+    correct = rest["correct"].to_numpy(bool)
+    before_passed = (rest["decision"] == CONTINUE).to_numpy()
+    r4 = lambda x: round(float(x), 4)  # noqa: E731
+    acc = lambda m: r4(correct[m].mean()) if m.any() else None  # noqa: E731
+    return {"adapt_ingested_frames": int(seen.sum()), "adapt_other_frames": int((~seen).sum()),
+            "adapt_familiar_before": r4(rest["familiar"].mean()), "adapt_familiar_after": r4(familiar.mean()),
+            "adapt_with_history_after": r4(np.mean([x["historical_accuracy"] is not None for x in after])),
+            "adapt_continue_before": r4(before_passed.mean()), "adapt_continue_after": r4(passed.mean()),
+            "adapt_accuracy_on_continue_before": acc(before_passed), "adapt_accuracy_on_continue_after": acc(passed)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--root", type=Path, default=Path("."), help="the checkout whose data/ holds the artifacts")
-    ap.add_argument("--paths", type=int, default=40, help="paths per rendered world (default %(default)s)")
+    ap.add_argument("--paths", type=int, default=60, help="paths per rendered world (default %(default)s)")
+    ap.add_argument("--adapt-paths", type=int, default=10,
+                    help="paths of each rendered world ingested with their outcomes (default %(default)s; 0: none)")
     ap.add_argument("--out", type=Path, default=OUT)
     args = ap.parse_args(argv)
-    if args.paths < 1:
-        ap.error("--paths must be ≥ 1")
+    if args.paths < 1 or not 0 <= args.adapt_paths < args.paths:
+        ap.error("--paths must be ≥ 1 and --adapt-paths in [0, --paths)")
     from stages.online.assessor import OnlineAssessor, decode_image
 
     params = load_params(ObstacleWorldParams, "simulate.obstacles", args.root / "params.yaml")
@@ -196,7 +227,8 @@ def main(argv: list[str] | None = None) -> int:
             frames = render_world(params, fields, args.paths)
             images = [decode_image(p, assessor.image_size) for p in frames["png"]]
             d = frame_table(assess(assessor, images), frames, name)
-            rows.append(summarise(name, changes, d, ref, assessor, labelled=True, streams=True))
+            rows.append(summarise(name, changes, d, ref, assessor, labelled=True, streams=True)
+                        | (adaptation(args.root, images, d, args.adapt_paths) if args.adapt_paths else {}))
             print(rows[-1], flush=True)
         crops = photo_crops(assessor.image_size)
         d = frame_table(assess(assessor, crops), None, "photographs")

@@ -281,6 +281,12 @@ class OnlineAssessor:
             out.append(d)
         return out, embedding
 
+    @property
+    def window_settings(self) -> dict:
+        """A stream window's length, aggregate and alarm threshold (chosen by encode_obstacles)."""
+        nv = self.novelty
+        return {"frames": nv.window, "aggregate": nv.window_aggregate, "threshold": nv.window_threshold}
+
     def stream_window(self, history=()) -> "window.StreamWindow":
         """A stream's window (its length, aggregate and threshold chosen by encode_obstacles; the KS
         aggregate's reference is the calibrate frames' familiarity), new or resumed from ``history``

@@ -147,8 +147,7 @@ def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | No
         return {"status": "ok", "encoder_version": assessor.encoder_version,
                 "stored_experiences": assessor.n_stored, "ingested": assessor.n_ingested,
                 "artifacts": dict(assessor.artifacts), "writes": "token required" if token else "open",
-                "window": {"frames": assessor.novelty.window, "aggregate": assessor.novelty.window_aggregate,
-                           "threshold": assessor.novelty.window_threshold}}
+                "window": assessor.window_settings}
 
     @app.post("/assess")
     async def assess(image: UploadFile = File(..., description="a PNG or JPEG camera frame"),

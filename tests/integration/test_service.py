@@ -300,7 +300,7 @@ def test_50_concurrent_clients_for_30_s_get_no_error(server, frames):
 
 
 # The predictors' outputs: they read p(blocked), which a shared forward pass moves by an ulp.
-CLASSIFIER_DOWNSTREAM = ("expected_accuracy", "strategy_probability", "shap")
+CLASSIFIER_DOWNSTREAM = ("expected_accuracy", "competency_score", "strategy_probability", "shap")
 
 
 def assert_same_answer(a, b, where: str = "answer") -> None:

@@ -25,7 +25,7 @@ def _script():
 def test_unseen_shift_table_on_the_tiny_run(tiny_obstacle_repo, tmp_path):
     us = _script()
     out = tmp_path / "unseen.csv"
-    assert us.main(["--root", str(tiny_obstacle_repo), "--paths", "2", "--out", str(out)]) == 0
+    assert us.main(["--root", str(tiny_obstacle_repo), "--paths", "2", "--adapt-paths", "1", "--out", str(out)]) == 0
     table = pd.read_csv(out).set_index("world")
     params = us.load_params(us.ObstacleWorldParams, "simulate.obstacles", tiny_obstacle_repo / "params.yaml")
     rendered = list(us.worlds(params))
@@ -49,7 +49,15 @@ def test_unseen_shift_table_on_the_tiny_run(tiny_obstacle_repo, tmp_path):
         assert np.all((v >= 0) & (v <= 1)), (col, v)
     assert np.isnan(table.loc["photographs", "accuracy"])            # no truth for a photograph
     assert np.isnan(table.loc["photographs", "failure_auroc_competency"])
+    # the user's way out: one path of each world ingested, the other one assessed again
+    assert (table.loc[rendered, "adapt_ingested_frames"] == params.steps_per_path).all()
+    assert (table.loc[rendered, "adapt_other_frames"] == params.steps_per_path).all()
+    for col in ("adapt_familiar_before", "adapt_familiar_after", "adapt_continue_before", "adapt_continue_after"):
+        v = table.loc[rendered, col].to_numpy(float)
+        assert np.all((v >= 0) & (v <= 1)), (col, v)
     assert not out.with_suffix(".csv.tmp").exists()
+    with pytest.raises(SystemExit):
+        us.main(["--root", str(tiny_obstacle_repo), "--paths", "2", "--adapt-paths", "2", "--out", str(out)])
 
 
 def test_a_world_variant_changes_only_what_it_names(tiny_obstacle_repo):

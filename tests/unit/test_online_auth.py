@@ -39,6 +39,7 @@ class StubAssessor:
         self.encoder = SimpleNamespace(n_topics=4)
         self.n_stored = 3
         self.artifacts = {"classifier": "ab12cd34"}
+        self.window_settings = {"frames": 10, "aggregate": "mean", "threshold": -1.0}
         self.ingested: list[bool] = []
 
     def assess_images(self, images):
