@@ -15,8 +15,8 @@ interval over paths, the share of paths whose 10-frame window (the stream verdic
 `caml assess DIR`) says "unfamiliar environment" at least once, the analyzer's passes ("continue
 normal operation": share and accuracy), and failure prediction within the world (issue 21: will the
 classifier be right on this frame?): AUROC of the competency predictor's raw score and of the
-softmax, their paired difference over paths, and the expected accuracy's ECE. Then the user's way
-out (issue 20 §2): ``--adapt-paths`` of the world's paths are ingested with their outcomes, as
+softmax, their paired difference over paths, and the expected accuracy's ECE. Then what ingesting
+does (issue 20 §2): ``--adapt-paths`` of the world's paths are ingested with their outcomes, as
 ``POST /experiences`` does, into a fresh store, and the world's other paths are assessed again:
 their familiar share, the analyzer's passes and their accuracy, before and after. Nothing here is chosen: no param reads these
 frames, and the stages never see them.

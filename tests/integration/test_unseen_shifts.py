@@ -49,7 +49,7 @@ def test_unseen_shift_table_on_the_tiny_run(tiny_obstacle_repo, tmp_path):
         assert np.all((v >= 0) & (v <= 1)), (col, v)
     assert np.isnan(table.loc["photographs", "accuracy"])            # no truth for a photograph
     assert np.isnan(table.loc["photographs", "failure_auroc_competency"])
-    # the user's way out: one path of each world ingested, the other one assessed again
+    # ingesting a world's outcomes: one path of each world ingested, the other one assessed again
     assert (table.loc[rendered, "adapt_ingested_frames"] == params.steps_per_path).all()
     assert (table.loc[rendered, "adapt_other_frames"] == params.steps_per_path).all()
     for col in ("adapt_familiar_before", "adapt_familiar_after", "adapt_continue_before", "adapt_continue_after"):
