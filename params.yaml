@@ -444,6 +444,12 @@ predict:
       target_passed_accuracy: 0.98
       confidence_level: 0.9
       candidate_thresholds: 200
+      # online only (no frame offline has them): the user's ingested outcomes on similar frames
+      # override when they put the classifier below min_expected_accuracy at this confidence
+      # (plots/checks/unseen_shifts.csv, adapt_*: ingesting a shifted world without it passed more of
+      # its frames at lower accuracy)
+      ingested_min_similar: 5
+      ingested_confidence: 0.95
     triage:
       train_world: 500
       test_world: 400

@@ -1048,6 +1048,12 @@ class AnalyzerParams:
     target_passed_accuracy: float = spec(0.98, gt=0, lt=1, doc="accuracy guaranteed on passed frames")
     confidence_level: float = spec(0.9, gt=0, lt=1, doc="... with this probability (Learn-then-Test on calibrate)")
     candidate_thresholds: int = spec(200, ge=2, doc="expected-accuracy thresholds tested (quantiles of calibrate)")
+    ingested_min_similar: int = spec(5, ge=0, doc="online: override when at least this many similar ingested "
+                                                 "experiences (POST /experiences, the user's outcomes) say the "
+                                                 "classifier is below min_expected_accuracy here (0: never)")
+    ingested_confidence: float = spec(0.95, gt=0, lt=1, doc="... said with this confidence: the upper quantile of "
+                                                            "the Beta(1 + right, 1 + wrong) posterior of its accuracy "
+                                                            "on them is below the threshold")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -245,6 +245,10 @@ class OnlineAssessor:
                                                                   np.int64)
         fam = bank_index.familiarity_with_delta(layout, self.index, self.delta, self.delta_correct, self.threshold,
                                                 query_groups, self.delta_strategy, kth=self.kth)
+        ingested = None      # the user's outcomes on similar frames: the analyzer's online gate
+        if self.delta is not None and len(self.delta):
+            ingested = similarity.familiarity_dense(layout, self.delta, self.delta_correct, self.threshold,
+                                                    query_groups)
         t3 = time.perf_counter()
         familiarity, embedding = self.familiarity(images, layout, words, fam.kth_kl, features)
         t4 = time.perf_counter()
@@ -253,7 +257,9 @@ class OnlineAssessor:
                                               fam.historical_accuracy, self.encoder_version,
                                               familiarity >= self.novelty.threshold,
                                               # as stored offline (float32 Parquet): the trees split on it
-                                              familiarity.astype(np.float32).astype(np.float64)), model)
+                                              familiarity.astype(np.float32).astype(np.float64),
+                                              None if ingested is None else ingested.similar_count,
+                                              None if ingested is None else ingested.historical_accuracy), model)
         t5 = time.perf_counter()
         per = {"classifier": (t1 - t0), "encoder": (t2 - t1), "similarity": (t3 - t2), "familiarity": (t4 - t3),
                "assessment": (t5 - t4)}

@@ -41,7 +41,13 @@ output, one JSON object per line and frame:
                          every feature's SHAP value, in the predictors' feature order
   statements             the assessment in plain language
   decision, reasons      the analyzer: "continue normal operation" or "manual override
-                         recommended", and why (unfamiliar, low expected performance)
+                         recommended", and why (unfamiliar, low expected performance, wrong
+                         on ingested experiences like it)
+  ingested_similar, ingested_accuracy
+                         the similar experiences among those a user ingested (--store) and
+                         the classifier's accuracy on them: at least
+                         predict.obstacles.analyzer.ingested_min_similar of them whose accuracy
+                         is below min_expected_accuracy (at ingested_confidence) override
   topics                 the frame's topic distribution
   timings_ms             per frame: classifier, encoder, similarity, familiarity, assessment
                          (predictors, SHAP, statements, analyzer) and total; a batch's times are

@@ -115,3 +115,31 @@ def test_a_novelty_model_of_another_encoder_is_refused_by_name(tiny_obstacle_rep
     monkeypatch.setattr(novelty.NoveltyModel, "load", staticmethod(other_version))
     with pytest.raises(artifacts.ArtifactError, match="different encoders.*novelty model"):
         OnlineAssessor(tiny_obstacle_repo, tmp_path / "s.sqlite")
+
+
+def test_ingested_outcomes_on_similar_frames_reach_the_analyzer(tiny_obstacle_repo, tmp_path):
+    """A user ingests a frame with the outcome "the classifier was wrong" (POST /experiences does the
+    same): the frame assessed again sees those outcomes, and enough of them override it; ingested as
+    right, they never do."""
+    from scipy import stats
+
+    from stages.predict.obstacles.assess import INGESTED_REASON
+
+    _, pngs, _ = frames_from_parquet(tiny_obstacle_repo / "data/simulate/obstacle_frames.parquet")
+    wrong = OnlineAssessor(tiny_obstacle_repo, tmp_path / "wrong.sqlite")
+    right = OnlineAssessor(tiny_obstacle_repo, tmp_path / "right.sqlite")
+    image = decode_image(pngs[0], wrong.image_size)
+    before = wrong.assess_images(image[None])[0]
+    assert before["ingested_similar"] == 0 and before["ingested_accuracy"] is None
+    th = wrong.model.thresholds
+    assert th.ingested_min_similar == 5                      # params.yaml's default reaches the manifest
+    for _ in range(th.ingested_min_similar):
+        wrong.ingest(image, False)
+        right.ingest(image, True)
+    after, fine = wrong.assess_images(image[None])[0], right.assess_images(image[None])[0]
+    assert after["ingested_similar"] == fine["ingested_similar"] == th.ingested_min_similar
+    assert after["ingested_accuracy"] == 0.0 and fine["ingested_accuracy"] == 1.0
+    bound = stats.beta.ppf(th.ingested_confidence, 1, 1 + th.ingested_min_similar)
+    assert (INGESTED_REASON in after["reasons"]) == (bound < th.min_expected_accuracy)
+    assert INGESTED_REASON not in fine["reasons"]
+    assert after["expected_accuracy"] == before["expected_accuracy"]      # the gate moves the decision only

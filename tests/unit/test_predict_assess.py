@@ -14,7 +14,8 @@ from stages.encode.interpreter import TopicExpression
 from stages.params import MLPParams, TreeModelParams
 from stages.predict.obstacles import features as feat
 from stages.predict.obstacles.assess import (CONTINUE, MANIFEST_SCHEMA, OVERRIDE, CompetencyModel, FrameEvidence, Thresholds,
-                                   assess, assess_batch, decide, statements)
+                                   INGESTED_REASON, assess, assess_batch, decide, ingested_upper_bound,
+                                   statements)
 from stages.predict.explain import Condition, Explainer, conditions
 from stages.predict.models import Calibration, Predictor, make_model
 
@@ -104,6 +105,40 @@ def batch(model, frames):
 ])
 def test_decide(familiar, expected, decision, reasons):
     assert decide(familiar, expected, TH) == (decision, reasons)
+
+
+def test_ingested_outcomes_override_only_when_they_say_the_classifier_falls_short():
+    th = Thresholds(min_similar=2, min_expected_accuracy=0.9, ingested_min_similar=5, ingested_confidence=0.95)
+    # the bound is scipy's Beta posterior quantile; none ingested: NaN
+    up = ingested_upper_bound([20, 4, 0, 200], [0.7, 0.0, np.nan, 0.95], 0.95)
+    from scipy import stats
+    np.testing.assert_allclose(up[[0, 1, 3]], [stats.beta.ppf(0.95, 15, 7), stats.beta.ppf(0.95, 1, 5),
+                                               stats.beta.ppf(0.95, 191, 11)])
+    assert np.isnan(up[2])
+    assert decide(True, 0.95, th, 20, up[0]) == (OVERRIDE, (INGESTED_REASON,))     # 14 of 20 right: < 0.9
+    assert decide(True, 0.95, th, 4, up[1]) == (CONTINUE, ())                       # too few to say
+    assert decide(True, 0.95, th, 200, up[3]) == (CONTINUE, ())                     # 95 % right: not short
+    assert decide(True, 0.95, th) == (CONTINUE, ())                                 # offline: none ingested
+    off = dataclasses.replace(th, ingested_min_similar=0)
+    assert decide(True, 0.95, off, 20, up[0]) == (CONTINUE, ())                     # the gate switched off
+    assert decide(False, 0.5, th, 20, up[0]) == (OVERRIDE, ("unfamiliar", "low expected performance",
+                                                            INGESTED_REASON))
+
+
+def test_assess_batch_reads_the_ingested_evidence(model, frames):
+    th = dataclasses.replace(model.thresholds, ingested_min_similar=5)
+    m = dataclasses.replace(model, thresholds=th)
+    n = len(frames["p"])
+    count, acc = np.where(np.arange(n) % 2 == 0, 30, 0), np.where(np.arange(n) % 2 == 0, 0.5, np.nan)
+    ev = dataclasses.replace(evidence(frames), ingested_count=count, ingested_accuracy=acc)
+    got, plain = assess_batch(ev, m), assess_batch(evidence(frames), m)
+    for i, (a, b) in enumerate(zip(got, plain)):
+        assert a.expected_accuracy == b.expected_accuracy              # the gate changes the decision only
+        assert (INGESTED_REASON in a.reasons) == (i % 2 == 0) and INGESTED_REASON not in b.reasons
+        assert a.ingested_similar == count[i] and b.ingested_similar == 0
+        assert any(st.startswith("Ingested: 30 similar") for st in a.statements) == (i % 2 == 0)
+    with pytest.raises(ValueError, match="ingested"):
+        assess_batch(dataclasses.replace(ev, ingested_count=count[:3]), m)
 
 
 def fields(**over) -> dict:

@@ -37,12 +37,13 @@ def choose_thresholds(expected: np.ndarray, correct: np.ndarray, familiar: np.nd
     """The analyzer's rule; unless params fix it, the expected-accuracy threshold is chosen by
     Learn-then-Test on the ``calib`` frames' honest expected accuracy (out-of-fold where the predictor saw
     them). Also the test's record (empty when fixed)."""
+    ingested = {"ingested_min_similar": an.ingested_min_similar, "ingested_confidence": an.ingested_confidence}
     if an.min_expected_accuracy:
-        return Thresholds(an.min_similar, float(an.min_expected_accuracy)), {}
+        return Thresholds(an.min_similar, float(an.min_expected_accuracy), **ingested), {}
     min_expected, ltt = ev.choose_min_expected(expected[calib], correct[calib], familiar[calib],
                                                an.target_passed_accuracy, an.confidence_level,
                                                an.candidate_thresholds)
-    return Thresholds(an.min_similar, float(min_expected)), ltt
+    return Thresholds(an.min_similar, float(min_expected), **ingested), ltt
 
 
 def feature_labels(n_topics: int) -> dict[str, str]:

@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+from scipy import stats
 
 from stages import artifacts
 from stages.predict.obstacles import features as feat
@@ -38,14 +39,32 @@ class FrameEvidence:
                                                        # None: no verdict, the similar count alone decides
     familiarity: np.ndarray | float | None = None      # the familiarity score itself (a predictor's feature,
                                                        # and the tier of a calibration map by tiers)
+    # online only: the similar experiences among those the user ingested (their outcomes), and the
+    # classifier's accuracy on them (NaN: none); offline there are none, and the analyzer's gate is off
+    ingested_count: np.ndarray | int | None = None
+    ingested_accuracy: np.ndarray | float | None = None
 
 
 @dataclass(frozen=True)
 class Thresholds:
-    """The analyzer's rule: override when unfamiliar or when the expected accuracy is low."""
+    """The analyzer's rule: override when unfamiliar or when the expected accuracy is low, and online
+    when the user's ingested outcomes on similar frames say the classifier falls short here
+    (:func:`ingested_upper_bound`; ``ingested_min_similar`` 0: never)."""
 
     min_similar: int
     min_expected_accuracy: float
+    ingested_min_similar: int = 0
+    ingested_confidence: float = 0.95
+
+
+def ingested_upper_bound(count, accuracy, confidence: float) -> np.ndarray:
+    """The ``confidence`` upper quantile of the classifier's accuracy on ``count`` similar ingested
+    experiences of which it was right on ``accuracy`` (Beta(1 + right, 1 + wrong) posterior); NaN
+    where there are none."""
+    count = np.asarray(count, np.float64)
+    right = np.round(np.nan_to_num(np.asarray(accuracy, np.float64)) * count)
+    with np.errstate(invalid="ignore"):
+        return np.where(count > 0, stats.beta.ppf(confidence, 1 + right, 1 + count - right), np.nan)
 
 
 @dataclass
@@ -127,6 +146,8 @@ class Assessment:
     decision: str
     reasons: tuple[str, ...]
     statements: tuple[str, ...]
+    ingested_similar: int = 0                    # similar experiences among the ingested ones (online)
+    ingested_accuracy: float | None = None       # the classifier's accuracy on them
     performance_shap: tuple[float, ...] = ()   # every feature's SHAP value (the performance features' order)
     strategy_shap: tuple[float, ...] = ()      # every topic's SHAP value for the predicted strategy
     # the performance predictor's own score before calibration: what failure prediction is ranked on
@@ -140,14 +161,23 @@ class Assessment:
         return d
 
 
-def decide(familiar: bool, expected_accuracy: float, th: Thresholds) -> tuple[str, tuple[str, ...]]:
-    """The information analyzer: "manual override recommended" when unfamiliar or the expected
-    accuracy is below the threshold (both reasons given when both hold), else "continue normal operation"."""
+INGESTED_REASON = "wrong on ingested experiences like it"
+
+
+def decide(familiar: bool, expected_accuracy: float, th: Thresholds, ingested_count: int = 0,
+           ingested_upper: float = float("nan")) -> tuple[str, tuple[str, ...]]:
+    """The information analyzer: "manual override recommended" when unfamiliar, when the expected
+    accuracy is below the threshold, or when at least ``th.ingested_min_similar`` similar ingested
+    experiences put the classifier's accuracy below it (``ingested_upper``, the upper bound of
+    :func:`ingested_upper_bound`); every reason that holds is given. Else "continue normal operation"."""
     reasons = []
     if not familiar:
         reasons.append("unfamiliar")
     if expected_accuracy < th.min_expected_accuracy:
         reasons.append("low expected performance")
+    if (th.ingested_min_similar and ingested_count >= th.ingested_min_similar
+            and ingested_upper < th.min_expected_accuracy):
+        reasons.append(INGESTED_REASON)
     return (OVERRIDE if reasons else CONTINUE), tuple(reasons)
 
 
@@ -175,6 +205,9 @@ def statements(a: dict, th: Thresholds) -> tuple[str, ...]:
     rel = "at or above" if a["suitable"] else "below"
     out.append(f"{verdict}: expected accuracy {_pct(a['expected_accuracy'])}, {rel} the "
                f"{_pct(th.min_expected_accuracy)} required.")
+    if a.get("ingested_similar"):
+        out.append(f"Ingested: {a['ingested_similar']} similar experiences a user ingested; the classifier was "
+                   f"right on {_pct(a['ingested_accuracy'])} of them.")
     out.append(f"Strategy: {a['strategy']} \"{a['strategy_label']}\" (probability {a['strategy_probability']:.2f}).")
     if a["performance_conditions"]:
         out.append("Why this expected accuracy: " + _describe(a["performance_conditions"], "expected accuracy") + ".")
@@ -206,6 +239,13 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
     if count.shape[0] != n or hist.shape[0] != n or novel_ok.shape[0] != n:
         raise ValueError(f"{n} topic vectors but {count.shape[0]} similar counts, {hist.shape[0]} accuracies and "
                          f"{novel_ok.shape[0]} familiarity verdicts")
+    ing_count = (np.zeros(n, np.int64) if ev.ingested_count is None
+                 else np.asarray(ev.ingested_count, np.int64).reshape(-1))
+    ing_acc = (np.full(n, np.nan) if ev.ingested_accuracy is None
+               else np.asarray(ev.ingested_accuracy, np.float64).reshape(-1))
+    if ing_count.shape[0] != n or ing_acc.shape[0] != n:
+        raise ValueError(f"{n} topic vectors but {ing_count.shape[0]} ingested counts and {ing_acc.shape[0]} "
+                         "ingested accuracies")
     xs = feat.build(model.strategy_features, topics, ev.p_blocked, n_topics=model.n_topics)
     xp = feat.build(model.performance_features, topics, ev.p_blocked, count, hist, model.prior_accuracy,
                     n_topics=model.n_topics, familiarity=ev.familiarity)
@@ -218,6 +258,7 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
                          f"{sorted(model.strategy_names)}")
     th = model.thresholds
     familiar = familiar_verdict(count, novel_ok, th.min_similar)
+    ing_upper = ingested_upper_bound(ing_count, ing_acc, th.ingested_confidence)
     fam_score = None if ev.familiarity is None else np.asarray(ev.familiarity, np.float64).reshape(-1)
     raw = model.performance.proba(xp)[:, 1]
     expected = model.performance.calibration(raw, familiar, fam_score)   # = .calibrated(xp, …), one pass
@@ -230,7 +271,7 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
                       for w in (xs.shape[1], xp.shape[1]))
     out = []
     for i in range(n):
-        decision, reasons = decide(bool(familiar[i]), float(expected[i]), th)
+        decision, reasons = decide(bool(familiar[i]), float(expected[i]), th, int(ing_count[i]), float(ing_upper[i]))
         a = {"familiar": bool(familiar[i]), "similar_count": int(count[i]),
              "historical_accuracy": None if not np.isfinite(hist[i]) else float(hist[i]),
              "expected_accuracy": float(expected[i]), "suitable": bool(expected[i] >= th.min_expected_accuracy),
@@ -240,7 +281,8 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
                                                         model.topic_names, model.top_conditions)),
              "strategy_conditions": tuple(conditions(shap_s[i], xs[i], expr_s[i], model.strategy.feature_names,
                                                      model.topic_names, model.top_conditions)),
-             "decision": decision, "reasons": reasons}
+             "decision": decision, "reasons": reasons, "ingested_similar": int(ing_count[i]),
+             "ingested_accuracy": None if not ing_count[i] else float(ing_acc[i])}
         out.append(Assessment(**a, statements=statements(a, th), performance_shap=tuple(map(float, shap_p[i])),
                               strategy_shap=tuple(map(float, shap_s[i])), competency_score=float(raw[i])))
     return out
