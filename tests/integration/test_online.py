@@ -139,7 +139,9 @@ def test_ingested_outcomes_on_similar_frames_reach_the_analyzer(tiny_obstacle_re
     after, fine = wrong.assess_images(image[None])[0], right.assess_images(image[None])[0]
     assert after["ingested_similar"] == fine["ingested_similar"] == th.ingested_min_similar
     assert after["ingested_accuracy"] == 0.0 and fine["ingested_accuracy"] == 1.0
-    bound = stats.beta.ppf(th.ingested_confidence, 1, 1 + th.ingested_min_similar)
-    assert (INGESTED_REASON in after["reasons"]) == (bound < th.min_expected_accuracy)
-    assert INGESTED_REASON not in fine["reasons"]
+    n, q = th.ingested_min_similar, th.ingested_confidence
+    assert (INGESTED_REASON in after["reasons"]) == (stats.beta.ppf(q, 1, 1 + n) < th.min_expected_accuracy)
+    # all right: overridden only if even n of n right leaves the threshold out of reach at that confidence
+    assert (INGESTED_REASON in fine["reasons"]) == (stats.beta.ppf(q, 1 + n, 1) < th.min_expected_accuracy)
+    assert stats.beta.ppf(q, 1, 1 + n) < stats.beta.ppf(q, 1 + n, 1)
     assert after["expected_accuracy"] == before["expected_accuracy"]      # the gate moves the decision only
