@@ -532,10 +532,15 @@ def unseen_shifts_adaptation(src: Sources) -> str:
              f"{pct(r['adapt_familiar_before'])} → {pct(r['adapt_familiar_after'])}",
              pct(r["adapt_with_history_after"]),
              f"{pct(r['adapt_continue_before'])} → {pct(r['adapt_continue_after'])}",
-             f"{maybe(r['adapt_accuracy_on_continue_before'])} → {maybe(r['adapt_accuracy_on_continue_after'])}"]
+             f"{maybe(r['adapt_accuracy_on_continue_before'])} → {maybe(r['adapt_accuracy_on_continue_after'])}",
+             f"{pct(r['adapt_continue_after_no_gate'])}, {maybe(r['adapt_accuracy_on_continue_after_no_gate'])}",
+             DASH if pd.isna(r["adapt_gate_accuracy_gain"]) else
+             f"{100 * r['adapt_gate_accuracy_gain']:+.1f} [{100 * r['adapt_gate_accuracy_gain_ci_low']:+.1f}, "
+             f"{100 * r['adapt_gate_accuracy_gain_ci_high']:+.1f}] points"]
             for _, r in t.iterrows()]
     return md(["world", "frames ingested", "other frames", "familiar", "with a historical accuracy after",
-               "analyzer continues", "accuracy when it continues"], rows)
+               "analyzer continues", "accuracy when it continues", "after, without the ingested-outcome gate",
+               "the gate's accuracy gain on passed frames (95 %, paths)"], rows)
 
 
 @table("unseen_shifts_failure")

@@ -18,7 +18,8 @@ classifier be right on this frame?): AUROC of the competency predictor's raw sco
 softmax, their paired difference over paths, and the expected accuracy's ECE. Then what ingesting
 does (issue 20 §2): ``--adapt-paths`` of the world's paths are ingested with their outcomes, as
 ``POST /experiences`` does, into a fresh store, and the world's other paths are assessed again:
-their familiar share, the analyzer's passes and their accuracy, before and after. Nothing here is chosen: no param reads these
+their familiar share, the analyzer's passes and their accuracy, before and after, and after without
+the analyzer's ingested-outcome gate (the same answers, that one reason removed). Nothing here is chosen: no param reads these
 frames, and the stages never see them.
 
     python scripts/unseen_shifts.py [--paths 60] [--adapt-paths 10] [--out plots/checks/unseen_shifts.csv]
@@ -39,10 +40,10 @@ import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import pyarrow.parquet as pq  # noqa: E402
 
-from stages.bootstrap import paired_auroc_difference, weighted_auroc  # noqa: E402
+from stages.bootstrap import paired_auroc_difference, paired_difference, weighted_auroc  # noqa: E402
 from stages.params import ObstacleWorldParams, load_params  # noqa: E402
 from stages.predict import evaluation  # noqa: E402
-from stages.predict.obstacles.assess import CONTINUE  # noqa: E402
+from stages.predict.obstacles.assess import CONTINUE, INGESTED_REASON  # noqa: E402
 
 OUT = Path("plots/checks/unseen_shifts.csv")
 SEED_OFFSET = 7919          # a seed no stage uses: new layouts and paths
@@ -195,15 +196,24 @@ def adaptation(root: Path, images: list[np.ndarray], d: pd.DataFrame, n_paths: i
         after = assess(a, [images[i] for i in np.flatnonzero(~seen)])
     familiar = np.array([x["familiar"] for x in after])
     passed = np.array([x["decision"] == CONTINUE for x in after])
+    # the ablation of the analyzer's ingested-outcome gate, on the same answers: its reason removed
+    passed_no_gate = np.array([not (set(x["reasons"]) - {INGESTED_REASON}) for x in after])
     correct = rest["correct"].to_numpy(bool)
     before_passed = (rest["decision"] == CONTINUE).to_numpy()
+    # accuracy on passed frames with the gate minus without it, paired by path (95 % interval)
+    on_passed = lambda y, m: float(y[m].mean()) if m.any() else None  # noqa: E731
+    gain = paired_difference(on_passed, correct, passed, passed_no_gate, rest["group"].to_numpy(), seed=0)
     r4 = lambda x: round(float(x), 4)  # noqa: E731
     acc = lambda m: r4(correct[m].mean()) if m.any() else None  # noqa: E731
     return {"adapt_ingested_frames": int(seen.sum()), "adapt_other_frames": int((~seen).sum()),
             "adapt_familiar_before": r4(rest["familiar"].mean()), "adapt_familiar_after": r4(familiar.mean()),
             "adapt_with_history_after": r4(np.mean([x["historical_accuracy"] is not None for x in after])),
             "adapt_continue_before": r4(before_passed.mean()), "adapt_continue_after": r4(passed.mean()),
-            "adapt_accuracy_on_continue_before": acc(before_passed), "adapt_accuracy_on_continue_after": acc(passed)}
+            "adapt_accuracy_on_continue_before": acc(before_passed), "adapt_accuracy_on_continue_after": acc(passed),
+            "adapt_continue_after_no_gate": r4(passed_no_gate.mean()),
+            "adapt_accuracy_on_continue_after_no_gate": acc(passed_no_gate),
+            **{f"adapt_gate_accuracy_gain{k}": gain.get(v) for k, v in (("", "mean"), ("_ci_low", "ci_low"),
+                                                                        ("_ci_high", "ci_high"))}}
 
 
 def main(argv: list[str] | None = None) -> int:

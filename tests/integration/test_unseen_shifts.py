@@ -55,6 +55,9 @@ def test_unseen_shift_table_on_the_tiny_run(tiny_obstacle_repo, tmp_path):
     for col in ("adapt_familiar_before", "adapt_familiar_after", "adapt_continue_before", "adapt_continue_after"):
         v = table.loc[rendered, col].to_numpy(float)
         assert np.all((v >= 0) & (v <= 1)), (col, v)
+    # the gate's ablation on the same answers: without it at least as many frames pass
+    assert (table.loc[rendered, "adapt_continue_after_no_gate"] >= table.loc[rendered, "adapt_continue_after"]).all()
+    assert "adapt_gate_accuracy_gain_ci_low" in table.columns
     assert not out.with_suffix(".csv.tmp").exists()
     with pytest.raises(SystemExit):
         us.main(["--root", str(tiny_obstacle_repo), "--paths", "2", "--adapt-paths", "2", "--out", str(out)])
