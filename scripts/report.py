@@ -25,6 +25,7 @@ import sys
 from collections.abc import Callable, Iterator, Mapping
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,20 +97,25 @@ class Sources:
 
 # ---- formats ----------------------------------------------------------------------------------
 
+def missing(x) -> bool:
+    """No value: None, or a CSV cell read as NaN."""
+    return x is None or (isinstance(x, float) and np.isnan(x))
+
+
 def f2(x) -> str:
-    return DASH if x is None else f"{x:.2f}"
+    return DASH if missing(x) else f"{x:.2f}"
 
 
 def f3(x) -> str:
-    return DASH if x is None else f"{x:.3f}"
+    return DASH if missing(x) else f"{x:.3f}"
 
 
 def n(x) -> str:
-    return DASH if x is None else f"{int(x):,}"
+    return DASH if missing(x) else f"{int(x):,}"
 
 
 def pct(x, digits: int = 1) -> str:
-    return DASH if x is None else f"{100 * x:.{digits}f} %"
+    return DASH if missing(x) else f"{100 * x:.{digits}f} %"
 
 
 def pval(x) -> str:
@@ -121,7 +127,7 @@ def pval(x) -> str:
 
 def ci(d: Mapping, fmt: Callable = lambda v: f"{v:+.3f}") -> str:
     """A mean with its interval, or "—"."""
-    return DASH if "mean" not in d else f"{fmt(d['mean'])} [{fmt(d['ci_low'])}, {fmt(d['ci_high'])}]"
+    return DASH if missing(d.get("mean")) else f"{fmt(d['mean'])} [{fmt(d['ci_low'])}, {fmt(d['ci_high'])}]"
 
 
 FORMATS = {"f2": f2, "f3": f3, "n": n, "pct": pct, "pct0": lambda x: pct(x, 0), "p": pval,
@@ -505,19 +511,18 @@ def unseen_shifts(src: Sources) -> str:
     t = src.csv("plots/checks/unseen_shifts.csv", ("world", "differs_by", "frames", "accuracy",
                                                               "holdout_accuracy", "unfamiliar_share",
                                                               "auroc_familiarity", "auroc_msp", "continue_share"))
-    maybe = lambda v, fmt: DASH if pd.isna(v) else fmt(v)  # noqa: E731
-    rows = [[r["world"], r["differs_by"], n(r["frames"]), maybe(r["accuracy"], pct),
+    rows = [[r["world"], r["differs_by"], n(r["frames"]), pct(r["accuracy"]),
              pct(r["unfamiliar_share"]), f3(r["auroc_familiarity"]), f3(r["auroc_msp"]),
-             maybe(r["familiarity_minus_msp"], lambda v: f"{v:+.3f} [{r['ci_low']:+.3f}, {r['ci_high']:+.3f}]"),
-             maybe(r["window10_unfamiliar_paths"], pct), pct(r["continue_share"]),
-             maybe(r["accuracy_on_continue"], pct)] for _, r in t.iterrows()]
+             ci({"mean": r["familiarity_minus_msp"], "ci_low": r["ci_low"], "ci_high": r["ci_high"]}),
+             pct(r["window10_unfamiliar_paths"]), pct(r["continue_share"]),
+             pct(r["accuracy_on_continue"])] for _, r in t.iterrows()]
     ref = t.iloc[0]
     return (md(["world", "differs from the train world by", "frames", "classifier accuracy", "flagged unfamiliar",
                 "familiarity AUROC", "MSP AUROC", "familiarity − MSP", "paths whose window alarms",
                 "analyzer continues", "accuracy when it continues"], rows)
             + f"\n\nHeld-out train-world frames (the reference): accuracy {pct(ref['holdout_accuracy'])}, "
               f"flagged unfamiliar {pct(ref['holdout_unfamiliar_share'])}, paths whose window alarms "
-              f"{maybe(ref['holdout_window10_unfamiliar_paths'], pct)}.")
+              f"{pct(ref['holdout_window10_unfamiliar_paths'])}.")
 
 
 @table("unseen_shifts_adaptation")
@@ -527,16 +532,15 @@ def unseen_shifts_adaptation(src: Sources) -> str:
                                                               "adapt_with_history_after", "adapt_continue_before",
                                                               "adapt_continue_after"))
     t = t[t["adapt_ingested_frames"].notna()]
-    maybe = lambda v: DASH if pd.isna(v) else pct(v)  # noqa: E731
+    gain = "adapt_gate_accuracy_gain"
     rows = [[r["world"], n(r["adapt_ingested_frames"]), n(r["adapt_other_frames"]),
              f"{pct(r['adapt_familiar_before'])} → {pct(r['adapt_familiar_after'])}",
              pct(r["adapt_with_history_after"]),
              f"{pct(r['adapt_continue_before'])} → {pct(r['adapt_continue_after'])}",
-             f"{maybe(r['adapt_accuracy_on_continue_before'])} → {maybe(r['adapt_accuracy_on_continue_after'])}",
-             f"{pct(r['adapt_continue_after_no_gate'])}, {maybe(r['adapt_accuracy_on_continue_after_no_gate'])}",
-             DASH if pd.isna(r["adapt_gate_accuracy_gain"]) else
-             f"{100 * r['adapt_gate_accuracy_gain']:+.1f} [{100 * r['adapt_gate_accuracy_gain_ci_low']:+.1f}, "
-             f"{100 * r['adapt_gate_accuracy_gain_ci_high']:+.1f}] points"]
+             f"{pct(r['adapt_accuracy_on_continue_before'])} → {pct(r['adapt_accuracy_on_continue_after'])}",
+             f"{pct(r['adapt_continue_after_no_gate'])}, {pct(r['adapt_accuracy_on_continue_after_no_gate'])}",
+             ci({"mean": r[gain], "ci_low": r[f"{gain}_ci_low"], "ci_high": r[f"{gain}_ci_high"]},
+                lambda v: f"{100 * v:+.1f}") + " points" * (not missing(r[gain]))]
             for _, r in t.iterrows()]
     return md(["world", "frames ingested", "other frames", "familiar", "with a historical accuracy after",
                "analyzer continues", "accuracy when it continues", "after, without the ingested-outcome gate",
@@ -553,7 +557,8 @@ def unseen_shifts_failure(src: Sources) -> str:
     t = t[t["accuracy"].notna()]
     rows = [[r["world"], n(r["frames"]), n(r["errors"]), pct(r["accuracy"]), pct(r["mean_expected_accuracy"]),
              f3(r["failure_auroc_competency"]), f3(r["failure_auroc_msp"]),
-             f"{r['failure_competency_minus_msp']:+.3f} [{r['failure_ci_low']:+.3f}, {r['failure_ci_high']:+.3f}]",
+             ci({"mean": r["failure_competency_minus_msp"], "ci_low": r["failure_ci_low"],
+                 "ci_high": r["failure_ci_high"]}),
              f3(r["ece_expected_accuracy"])] for _, r in t.iterrows()]
     return md(["world", "frames", "classifier errors", "classifier accuracy", "mean expected accuracy",
                "failure AUROC (competency)", "failure AUROC (MSP)", "competency − MSP", "ECE"], rows)

@@ -76,8 +76,9 @@ def render_world(params: ObstacleWorldParams, changes: dict, n_paths: int) -> pd
 
 
 def photo_crops(size: int) -> list[np.ndarray]:
-    """Square crops of scikit-learn's two sample photographs (a whole-height crop, then 2 × 2 and 3 × 3
-    grids), resized to the camera's frame size with OpenCV's area filter."""
+    """Square crops of scikit-learn's two sample photographs (two whole-height crops, at the left and
+    right edge, then 2 × 2 and 3 × 3 grids: 15 a photograph), resized to the camera's frame size with
+    OpenCV's area filter."""
     import cv2
     from sklearn.datasets import load_sample_images
 
@@ -87,7 +88,7 @@ def photo_crops(size: int) -> list[np.ndarray]:
         for k in (1, 2, 3):
             side = min(h, w) // k
             for y in np.linspace(0, h - side, k).astype(int):
-                for x in np.linspace(0, w - side, k + 1 if k == 1 else k).astype(int):
+                for x in np.linspace(0, w - side, max(k, 2)).astype(int):
                     out.append(cv2.resize(img[y:y + side, x:x + side], (size, size), interpolation=cv2.INTER_AREA))
     return out
 
@@ -131,7 +132,7 @@ def summarise(name: str, changes: str, d: pd.DataFrame, ref: pd.DataFrame, asses
     diff = paired_auroc_difference(y, fam, msp, both["group"].to_numpy(), seed=0)
     one = np.ones(len(y))
     passed = d["decision"] == CONTINUE
-    r4 = lambda x: None if x is None or not np.isfinite(x) else round(float(x), 4)  # noqa: E731
+    r4 = evaluation.r4
     return {
         "world": name, "differs_by": changes, "frames": len(d), "paths": d["group"].nunique(),
         "accuracy": r4(d["correct"].mean()) if labelled else None,
@@ -203,7 +204,7 @@ def adaptation(root: Path, images: list[np.ndarray], d: pd.DataFrame, n_paths: i
     # accuracy on passed frames with the gate minus without it, paired by path (95 % interval)
     on_passed = lambda y, m: float(y[m].mean()) if m.any() else None  # noqa: E731
     gain = paired_difference(on_passed, correct, passed, passed_no_gate, rest["group"].to_numpy(), seed=0)
-    r4 = lambda x: round(float(x), 4)  # noqa: E731
+    r4 = evaluation.r4
     acc = lambda m: r4(correct[m].mean()) if m.any() else None  # noqa: E731
     return {"adapt_ingested_frames": int(seen.sum()), "adapt_other_frames": int((~seen).sum()),
             "adapt_familiar_before": r4(rest["familiar"].mean()), "adapt_familiar_after": r4(familiar.mean()),

@@ -738,12 +738,21 @@ def familiarity_with_delta(p: np.ndarray, index: CompactBank, delta: similarity.
     historical accuracy is the count-weighted mean, and the k-th nearest is read off the union of
     both banks' k nearest: the very answers of one bank holding both.
     """
+    return familiarity_and_delta(p, index, delta, delta_correct, threshold, query_groups, delta_strategies, kth)[0]
+
+
+def familiarity_and_delta(p: np.ndarray, index: CompactBank, delta: similarity.Bank | None,
+                          delta_correct: np.ndarray | None, threshold: float,
+                          query_groups: np.ndarray | None = None, delta_strategies: np.ndarray | None = None,
+                          kth: int = 1) -> tuple[similarity.Familiarity, similarity.Familiarity | None]:
+    """:func:`familiarity_with_delta`, and the delta's own part of it (None without a delta): the
+    similar ingested experiences and the classifier's accuracy on them, which the analyzer reads."""
     with_strategies = index.strategies is not None
     n_total = len(index) + (0 if delta is None else len(delta))
     k = min(max(kth, 1), max(n_total, 1))
     main, near = index.familiarity_nearest(p, None, threshold, query_groups, kth=k)
     if delta is None or len(delta) == 0:
-        return main
+        return main, None
     if delta_correct is None or len(delta_correct) != len(delta):
         raise ValueError(f"delta bank: {0 if delta_correct is None else len(delta_correct)} performance values "
                          f"for {len(delta)} experiences")
@@ -760,7 +769,7 @@ def familiarity_with_delta(p: np.ndarray, index: CompactBank, delta: similarity.
     with np.errstate(invalid="ignore", divide="ignore"):
         hist = np.where(count > 0, hits / np.maximum(count, 1), np.nan)
     strat = None if not with_strategies else main.strategy_counts + extra.strategy_counts
-    return similarity.Familiarity(count, np.minimum(main.min_kl, extra.min_kl), both[:, k - 1], hist, strat)
+    return similarity.Familiarity(count, np.minimum(main.min_kl, extra.min_kl), both[:, k - 1], hist, strat), extra
 
 
 INDEX_FORMAT = "caml.bank_index/1"

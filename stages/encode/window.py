@@ -165,10 +165,15 @@ def detection_delay(run_in: pd.DataFrame, run_out: pd.DataFrame, false_alarm: fl
 
 
 def _finite(familiarity) -> float:
+    """A familiarity as a float; anything else (a bool, a string, NaN, ±inf, an int past float range)
+    is a ValueError that says so."""
+    bad = f"familiarity must be a number, and finite; got {str(familiarity)[:40]}"
+    if isinstance(familiarity, (bool, np.bool_)):
+        raise ValueError(bad)
     try:
         value = float(familiarity)
-    except (TypeError, ValueError):
-        raise ValueError(f"familiarity must be a number, got {familiarity!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        raise ValueError(bad) from None
     if not np.isfinite(value):
         raise ValueError(f"familiarity must be finite, got {familiarity!r}")
     return value

@@ -243,12 +243,10 @@ class OnlineAssessor:
         t2 = time.perf_counter()
         query_groups = None if own_paths is None else np.asarray([self._path_code.get(k, -1) for k in own_paths],
                                                                   np.int64)
-        fam = bank_index.familiarity_with_delta(layout, self.index, self.delta, self.delta_correct, self.threshold,
-                                                query_groups, self.delta_strategy, kth=self.kth)
-        ingested = None      # the user's outcomes on similar frames: the analyzer's online gate
-        if self.delta is not None and len(self.delta):
-            ingested = similarity.familiarity_dense(layout, self.delta, self.delta_correct, self.threshold,
-                                                    query_groups)
+        # ingested: the delta's own part, the user's outcomes on similar frames (the analyzer's online gate)
+        fam, ingested = bank_index.familiarity_and_delta(layout, self.index, self.delta, self.delta_correct,
+                                                         self.threshold, query_groups, self.delta_strategy,
+                                                         kth=self.kth)
         t3 = time.perf_counter()
         familiarity, embedding = self.familiarity(images, layout, words, fam.kth_kl, features)
         t4 = time.perf_counter()

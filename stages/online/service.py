@@ -14,7 +14,6 @@ the served checkout's ``dvc.lock`` (stages.online.trust); /health and every asse
 from __future__ import annotations
 
 import gc
-import math
 import os
 import threading
 from pathlib import Path
@@ -46,9 +45,10 @@ class LabelIn(BaseModel):
     label: str = Field(min_length=1, max_length=80)
 
 
-def parse_stream_history(text: str) -> list[float]:
-    """The ``stream_familiarity`` form field: a JSON list of at most MAX_STREAM_HISTORY finite numbers;
-    anything else is a 422 that names the field."""
+def parse_stream_history(text: str) -> list:
+    """The ``stream_familiarity`` form field: a JSON list of at most MAX_STREAM_HISTORY values (each a
+    finite number: the stream window checks them, :func:`stages.encode.window.StreamWindow`); anything
+    else is a 422 that names the field."""
     import json
 
     try:
@@ -60,16 +60,7 @@ def parse_stream_history(text: str) -> list[float]:
     if len(values) > MAX_STREAM_HISTORY:
         raise HTTPException(422, f"stream_familiarity: {len(values)} values, at most {MAX_STREAM_HISTORY} "
                                  "(only the window's last frames count)")
-    def finite(v) -> bool:
-        try:
-            return not isinstance(v, bool) and isinstance(v, (int, float)) and math.isfinite(float(v))
-        except OverflowError:           # an integer too large for a float
-            return False
-
-    bad = [v for v in values if not finite(v)]
-    if bad:
-        raise HTTPException(422, f"stream_familiarity: {len(bad)} value(s) not a finite number, e.g. {str(bad[0])[:40]}")
-    return [float(v) for v in values]
+    return values
 
 
 def gallery_examples(root: Path, per_group: int = 6, seed: int = 0) -> list[dict]:
@@ -155,15 +146,19 @@ def create_app(assessor: OnlineAssessor, root: Path = Path("."), token: str | No
                          None, description="the familiarities of the stream's earlier frames, oldest first, "
                                            "as a JSON list: the answer then carries the stream's window verdict")
                      ) -> dict:
-        history = None if stream_familiarity is None else parse_stream_history(stream_familiarity)
+        # the service keeps no stream state (any worker may answer any frame): the client sends it,
+        # checked before the frame is assessed
+        stream = None
+        if stream_familiarity is not None:
+            try:
+                stream = assessor.stream_window(parse_stream_history(stream_familiarity))
+            except ValueError as exc:
+                raise HTTPException(422, f"stream_familiarity: {exc}") from None
         # decoding in the thread pool, the assessment in the batcher's thread: the event loop (and
         # /health) never waits on either
         arr = await run_in_threadpool(_read_image, image)
         a = await batcher.submit(arr)
-        if history is None:
-            return a
-        # the service keeps no stream state (any worker may answer any frame): the client sends it
-        return {**a, "window": assessor.stream_window(history).update(a["familiarity"])}
+        return a if stream is None else {**a, "window": stream.update(a["familiarity"])}
 
     @app.post("/labels")
     def labels(body: LabelIn) -> dict:

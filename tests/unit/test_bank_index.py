@@ -131,6 +131,12 @@ def test_delta_merge_equals_one_bank(case):
     want = similarity.familiarity_dense(queries, both, np.r_[correct, extra_ok], threshold, qgroups,
                                         np.r_[strategies, extra_st], 6, 30)
     assert_same(got, want)
+    # the delta's own part (what the analyzer's ingested-outcome gate reads): the delta bank alone
+    total, part = bank_index.familiarity_and_delta(queries, index, extra, extra_ok, threshold, qgroups, extra_st,
+                                                   kth=30)
+    assert_same(total, want)
+    assert_same(part, similarity.familiarity_dense(queries, extra, extra_ok, threshold, qgroups, extra_st, 6, 30))
+    assert bank_index.familiarity_and_delta(queries, index, None, None, threshold, qgroups, kth=30)[1] is None
 
 
 def test_save_load_round_trip(case, tmp_path):

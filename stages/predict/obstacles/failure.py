@@ -60,7 +60,7 @@ def all_scores(frames: Frames, perf: PerformanceFit, base: Baselines, familiar: 
     familiarity = frames.column("familiarity", np.float64)
     probabilities = {k: perf.predictors[k].calibration(f.honest, familiar, familiarity) for k, f in perf.fits.items()}
     scores.update({"msp": base.msp, "trust_score": base.trust, "confidnet": base.confidnet,
-                   "familiarity": frames.column("familiarity", np.float64),
+                   "familiarity": familiarity,
                    "knn_familiarity": frames.column("knn", np.float64)})
     probabilities.update({"msp": base.msp, "confidnet": base.confidnet})
     return scores, probabilities
