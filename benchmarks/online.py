@@ -108,15 +108,15 @@ def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: 
     t5 = time.perf_counter()
     p = p_blocked.astype(np.float64)
     xs = features.build(model.strategy_features, topics, p, n_topics=model.n_topics)
+    fam_score = familiarity.astype(np.float32).astype(np.float64)    # as stored offline (float32 Parquet)
     xp = features.build(model.performance_features, topics, p, fam.similar_count, fam.historical_accuracy,
-                        model.prior_accuracy, n_topics=model.n_topics,
-                        familiarity=familiarity.astype(np.float32).astype(np.float64))
+                        model.prior_accuracy, n_topics=model.n_topics, familiarity=fam_score)
     sp = model.strategy.proba(xs)
     s_idx = np.argmax(sp, axis=1)
     strategy = int(np.asarray(model.strategy.classes)[s_idx][0])
     th = model.thresholds
     familiar = bool(assess.familiar_verdict(fam.similar_count, [novel_ok], th.min_similar)[0])
-    expected = float(model.performance.calibrated(xp, familiar)[0])
+    expected = float(model.performance.calibrated(xp, familiar, fam_score)[0])   # a map by tiers reads the score
     t6 = time.perf_counter()
     shap_s = model.strategy_explainer.values(xs, s_idx)
     shap_p = model.performance_explainer.values(xp)
@@ -289,18 +289,46 @@ def bench_service(root: Path, store: Path, pngs: list[bytes], workers: int, max_
     extra = ("--max-batch", str(max_batch), "--max-wait-ms", str(max_wait_ms))
     extra += () if bank is None else ("--synthetic-bank", str(bank))
     rows = []
-    with serve(root, store, workers, extra, startup_s=900) as (url, _):
+    with serve(root, store, workers, extra, startup_s=900) as (url, proc):
         stored = httpx.get(url + "/health").json()["stored_experiences"]
         closed_loop(url, pngs, max(clients), 5.0)      # warm-up: every worker loaded and past its first requests
         conf = {"workers": workers, "max_batch": max_batch, "max_wait_ms": max_wait_ms, "stored": stored}
-        for n in clients:
-            rows.append({**conf, "load": "closed", "clients": n, "rate": None,
-                         **closed_loop(url, pngs, n, seconds)})
-            print(f"  {rows[-1]}", file=sys.stderr)
-        for r in rates:
-            rows.append({**conf, "load": "open", "clients": None, "rate": r, **open_loop(url, pngs, r, seconds)})
+        loads = [("closed", n, None, lambda n=n: closed_loop(url, pngs, n, seconds)) for n in clients]
+        loads += [("open", None, r, lambda r=r: open_loop(url, pngs, r, seconds)) for r in rates]
+        for load, n, r, run in loads:
+            before = cpu_seconds(proc.pid)
+            row = run()
+            row.update(cpu_use(before, cpu_seconds(proc.pid), row))
+            rows.append({**conf, "load": load, "clients": n, "rate": r, **row})
             print(f"  {rows[-1]}", file=sys.stderr)
     return rows
+
+
+def cpu_seconds(server_pid: int) -> tuple[float, float, float]:
+    """(CPU seconds of the server's processes, of this process, the wall clock): the load generator runs
+    in this process's threads, on the same cores as the server."""
+    import psutil
+
+    def used(p) -> float:
+        t = p.cpu_times()
+        return t.user + t.system
+
+    server = psutil.Process(server_pid)
+    total = used(server)
+    for child in server.children(recursive=True):
+        try:
+            total += used(child)
+        except psutil.NoSuchProcess:
+            pass
+    return total, used(psutil.Process()), time.perf_counter()
+
+
+def cpu_use(before: tuple, after: tuple, row: dict) -> dict:
+    """The server's CPU ms per answered request and the load generator's share of one core: what the
+    requests/s of a shared 2-core machine are made of."""
+    (s0, c0, w0), (s1, c1, w1) = before, after
+    return {"server_cpu_ms_per_request": round(1e3 * (s1 - s0) / max(row["ok"], 1), 1),
+            "client_cores": round((c1 - c0) / (w1 - w0), 2)}
 
 
 def throughput_table(rows: list[dict]) -> str:

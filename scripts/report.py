@@ -621,12 +621,15 @@ def online_latency(src: Sources) -> str:
 @table("online_throughput")
 def online_throughput(src: Sources) -> str:
     t = src.csv("plots/benchmarks/online_throughput.csv", ("workers", "max_batch", "stored", "load", "clients",
-                                                           "rate", "requests_per_s", "errors", "p50_ms", "p99_ms"))
+                                                           "rate", "requests_per_s", "errors", "p50_ms", "p99_ms",
+                                                           "server_cpu_ms_per_request", "client_cores"))
     rows = [[int(r["workers"]), int(r["max_batch"]), n(r["stored"]),
              f"closed, {int(r['clients'])} clients" if r["load"] == "closed" else f"open, {r['rate']:.0f} req/s",
-             f"{r['requests_per_s']:.1f}", int(r["errors"]), f"{r['p50_ms']:.0f}", f"{r['p99_ms']:.0f}"]
+             f"{r['requests_per_s']:.1f}", int(r["errors"]), f"{r['p50_ms']:.0f}", f"{r['p99_ms']:.0f}",
+             f"{r['server_cpu_ms_per_request']:.1f}", f2(r["client_cores"])]
             for _, r in t.iterrows()]
-    return md(["workers", "max batch", "stored", "load", "requests/s", "errors", "p50 ms", "p99 ms"], rows)
+    return md(["workers", "max batch", "stored", "load", "requests/s", "errors", "p50 ms", "p99 ms",
+               "server CPU ms / request", "load generator (cores)"], rows)
 
 
 # Targets are the issues' stated goals (constants, not results); the measured side is read.

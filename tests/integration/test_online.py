@@ -51,6 +51,20 @@ def test_online_assessment_equals_the_stage_outputs(tiny_obstacle_repo, assessor
     assert [list(o["statements"]) for o in online] == offline["statements"].map(list).tolist()
 
 
+def test_the_latency_benchmark_times_the_assessors_steps(tiny_obstacle_repo, assessor):
+    """benchmarks.online times each component by calling the assessor's steps one by one: they must
+    stay the steps ``assess_images`` takes (a calibration map by familiarity tiers once broke the
+    replica while the stage and the service used it), decision for decision."""
+    from benchmarks.online import assess_one, bank_of_size, check_faithful, sample_frames
+
+    images = sample_frames(tiny_obstacle_repo, 12, assessor.image_size)
+    assert check_faithful(assessor, images, n=len(images)) == 0
+    bank, ok, strat = bank_of_size(assessor._base_layout, assessor._base_correct, assessor._base_strategy,
+                                   len(assessor._base_layout), assessor)
+    times, _ = assess_one(assessor, images[0], bank, ok, strat)
+    assert all(v >= 0.0 for v in times.values()) and times["total"] >= times["predictors"]
+
+
 def _cli(root, *args):
     return subprocess.run([sys.executable, "-m", "stages.online.cli", "assess", "--root", str(root),
                            "--store", str(root / "cli-store.sqlite"), *map(str, args)],
