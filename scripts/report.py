@@ -85,6 +85,12 @@ class Sources:
             self._cache[rel] = Node(json.loads(self._path(rel).read_text()), rel)
         return self._cache[rel]
 
+    def json_file(self, rel: str) -> Node:
+        """A committed JSON file that is not a stage's metrics (e.g. under plots/checks/)."""
+        if rel not in self._cache:
+            self._cache[rel] = Node(json.loads(self._path(rel).read_text()), rel)
+        return self._cache[rel]
+
     def csv(self, rel: str, columns: tuple = ()) -> pd.DataFrame:
         if rel not in self._cache:
             self._cache[rel] = pd.read_csv(self._path(rel))
@@ -307,7 +313,16 @@ def pursuit_tracker(src: Sources) -> str:
 
 @table("pursuit_seeds")
 def pursuit_seeds(src: Sources) -> str:
-    rec = src.metrics("record_pursuit")
+    return seeds_tables(src.metrics("record_pursuit"))
+
+
+@table("pursuit_seeds_second_machine")
+def pursuit_seeds_second_machine(src: Sources) -> str:
+    return seeds_tables(src.json_file("plots/checks/record_pursuit_second_machine.json"))
+
+
+def seeds_tables(rec: Node) -> str:
+    """The captures over seeds and their paired differences, from record_pursuit's figures."""
     over = rec.get("captures_over_seeds")                     # optional: absent before issue 23's rerun
     if over is None:
         return md(["variant", "captures per seed", "mean [95 % interval]", "seeds above each law"],

@@ -14,12 +14,12 @@ ROOT = report.ROOT
 
 
 def _copy(tmp_path: Path) -> Path:
-    """A scratch checkout: the metrics, plots, templates, pages and README, copied (small files)."""
+    """A scratch checkout: the metrics, plots (CSVs, JSON checks), templates, pages and README (small files)."""
     for rel in ("metrics", "docs/results"):
         shutil.copytree(ROOT / rel, tmp_path / rel)
-    for csv in ROOT.glob("plots/**/*.csv"):
-        (tmp_path / csv.relative_to(ROOT)).parent.mkdir(parents=True, exist_ok=True)
-        shutil.copy(csv, tmp_path / csv.relative_to(ROOT))
+    for src in [*ROOT.glob("plots/**/*.csv"), *ROOT.glob("plots/checks/*.json")]:
+        (tmp_path / src.relative_to(ROOT)).parent.mkdir(parents=True, exist_ok=True)
+        shutil.copy(src, tmp_path / src.relative_to(ROOT))
     shutil.copy(ROOT / "README.md", tmp_path / "README.md")
     return tmp_path
 
