@@ -228,7 +228,13 @@ def nearest_centre(x: np.ndarray, centres: np.ndarray, distances: bool = False):
     argmin_c ‖x − c‖² = argmin_c (‖c‖² − 2 x·c): one small matrix product. sklearn's
     ``pairwise_distances_argmin`` gives the same answer (a test holds them equal) but costs ~1 ms of
     set-up per call, a fifth of the per-frame budget online.
+
+    In float64: BLAS sums a product in an order set by its blocking, which follows the thread count
+    (the encode stage runs two, the service one). In float32 that moved a near tie in one colour block
+    of the 23,400 recorded frames, so the service gave that frame other words than the stage; float64
+    leaves only ties within ~1e-16, and costs ~0.1 ms a frame.
     """
+    x, centres = np.asarray(x, np.float64), np.asarray(centres, np.float64)
     scores = (centres * centres).sum(axis=1) - 2.0 * (x @ centres.T)
     idx = np.argmin(scores, axis=1)
     if not distances:

@@ -92,6 +92,26 @@ def test_nearest_centre_matches_sklearn():
     np.testing.assert_allclose(dist, ref_dist, rtol=1e-4)
 
 
+def test_nearest_centre_does_not_depend_on_blas_threads():
+    """The stage encodes with two BLAS threads, the service with one: the words must not change."""
+    from threadpoolctl import threadpool_limits
+
+    from stages.encode.image_words import nearest_centre
+
+    rng = np.random.default_rng(5)
+    x = rng.random((4000, 3)).astype(np.float32)          # colour blocks against a palette
+    palette = rng.random((16, 3)).astype(np.float32)
+    bits = rng.integers(0, 2, (2000, 256)).astype(np.float32)
+    centres = rng.random((128, 256)).astype(np.float32)
+    with threadpool_limits(1):
+        one = [nearest_centre(x, palette, distances=True), nearest_centre(bits, centres, distances=True)]
+    with threadpool_limits(2):
+        two = [nearest_centre(x, palette, distances=True), nearest_centre(bits, centres, distances=True)]
+    for (i1, d1), (i2, d2) in zip(one, two):
+        assert np.array_equal(i1, i2)
+        assert np.array_equal(d1, d2)    # float32 products moved these by up to 5e-6 between 1 and 2 threads
+
+
 def test_tokens_and_distances_give_the_same_tokens_and_one_distance_per_descriptor_and_block():
     words = ImageWords(n_words=16, colour_words=4, colour_blocks=8, seed=0).fit([_textured(s) for s in range(4)])
     img = _textured(9)
