@@ -230,9 +230,9 @@ def nearest_centre(x: np.ndarray, centres: np.ndarray, distances: bool = False):
     set-up per call, a fifth of the per-frame budget online.
 
     In float64: BLAS sums a product in an order set by its blocking, which follows the thread count
-    (the encode stage runs two, the service one). In float32 that moved a near tie in one colour block
-    of the 23,400 recorded frames, so the service gave that frame other words than the stage; float64
-    leaves only ties within ~1e-16, and costs ~0.1 ms a frame.
+    (the encode stage runs two, the service one). In float32 that broke a near tie in one of the
+    23,400 recorded frames the other way, so the service gave that frame other words than the stage;
+    float64 leaves only ties within ~1e-16, and costs ~0.1 ms a frame.
     """
     x, centres = np.asarray(x, np.float64), np.asarray(centres, np.float64)
     scores = (centres * centres).sum(axis=1) - 2.0 * (x @ centres.T)
