@@ -324,7 +324,7 @@ def cpu_seconds(server_pid: int) -> tuple[float, float, float]:
 
 
 def cpu_use(before: tuple, after: tuple, row: dict) -> dict:
-    """The server's CPU ms per answered request and the load generator's share of one core: what the
+    """The server's CPU ms per answered request and the cores the load generator used: what the
     requests/s of a shared 2-core machine are made of."""
     (s0, c0, w0), (s1, c1, w1) = before, after
     return {"server_cpu_ms_per_request": round(1e3 * (s1 - s0) / max(row["ok"], 1), 1),

@@ -79,14 +79,12 @@ class Sources:
 
     def metrics(self, stem: str, optional: bool = False) -> Node | None:
         rel = f"metrics/{stem}.json"
-        if rel not in self._cache:
-            if optional and not (self.root / rel).is_file():
-                return None
-            self._cache[rel] = Node(json.loads(self._path(rel).read_text()), rel)
-        return self._cache[rel]
+        if optional and rel not in self._cache and not (self.root / rel).is_file():
+            return None
+        return self.json_file(rel)
 
     def json_file(self, rel: str) -> Node:
-        """A committed JSON file that is not a stage's metrics (e.g. under plots/checks/)."""
+        """A committed JSON file: a stage's metrics, or a check under plots/checks/."""
         if rel not in self._cache:
             self._cache[rel] = Node(json.loads(self._path(rel).read_text()), rel)
         return self._cache[rel]
