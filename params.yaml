@@ -416,9 +416,11 @@ predict:
         weight_decay: 1.0e-4
         dropout: 0.1
       calibration: isotonic
-      calibration_by: auto                  # one map, one per familiarity verdict or per tier (chosen by path CV)
+      calibration_by: auto                  # one map, one per familiarity verdict, per tier, or logistic in the familiarity score
       calibration_tiers: [2, 3, 4]          # the tier counts tried
-      features: auto                        # topics + p(blocked) (the text), or + the familiarity score
+      calibration_choice: path_cv           # chosen by path-CV ECE (transfer: each role under the map of the others)
+      features: auto                        # topics + p(blocked) (the text), or + the familiarity score, or + deep KNN
+      feature_candidates: [topics_p_blocked, topics_p_blocked_familiarity]   # + topics_p_blocked_knn: see the predictors page
       choose_roles: [shift]                 # source, kind and features are chosen on the validation shift ...
       calibration_roles: [calibrate, shift] # ... and the calibration map fitted here
       bootstrap: 1000                       # paired path-bootstrap resamples of each reported difference

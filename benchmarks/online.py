@@ -48,9 +48,11 @@ FRAMES = Path("data/simulate/obstacle_frames.parquet")
 ASSESSMENTS = Path("data/predict/obstacle_assessments.parquet")
 TOPICS = Path("data/encode/obstacle_topics.parquet")
 BANK_SIZES = (1_000, 10_000, 100_000)
-COMPONENTS = ("classifier", "orb_words", "hdp", "similarity", "familiarity", "predictors", "shap", "statements")
+COMPONENTS = ("classifier", "orb_words", "hdp", "similarity", "familiarity", "knn", "predictors", "shap",
+              "statements")
 LABELS = {"classifier": "classifier forward", "orb_words": "encoder: ORB + words", "hdp": "encoder: HDP inference",
           "similarity": "similarity", "familiarity": "familiarity (novelty channels)",
+          "knn": "deep KNN of the classifier's features",
           "predictors": "predictors (strategy + performance)",
           "shap": "SHAP (both)", "statements": "statements + analyzer",
           "total": "**competency assessment** (all but the classifier)"}
@@ -106,11 +108,13 @@ def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: 
     familiarity, _ = a.familiarity(image[None], layout, words, fam.kth_kl, cnn_features)
     novel_ok = bool(familiarity[0] >= a.novelty.threshold)
     t5 = time.perf_counter()
+    knn = a.knn_familiarity(cnn_features)
+    t5k = time.perf_counter()
     p = p_blocked.astype(np.float64)
     xs = features.build(model.strategy_features, topics, p, n_topics=model.n_topics)
     fam_score = familiarity.astype(np.float32).astype(np.float64)    # as stored offline (float32 Parquet)
     xp = features.build(model.performance_features, topics, p, fam.similar_count, fam.historical_accuracy,
-                        model.prior_accuracy, n_topics=model.n_topics, familiarity=fam_score)
+                        model.prior_accuracy, n_topics=model.n_topics, familiarity=fam_score, knn=knn)
     sp = model.strategy.proba(xs)
     s_idx = np.argmax(sp, axis=1)
     strategy = int(np.asarray(model.strategy.classes)[s_idx][0])
@@ -135,8 +139,8 @@ def assess_one(a: OnlineAssessor, image: np.ndarray, bank: similarity.Bank, ok: 
          "decision": decision, "reasons": reasons}
     assess.statements(d, th)
     t8 = time.perf_counter()
-    for k, (lo, hi) in zip(COMPONENTS, [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5), (t5, t6), (t6, t7),
-                                        (t7, t8)]):
+    for k, (lo, hi) in zip(COMPONENTS, [(t0, t1), (t1, t2), (t2, t3), (t3, t4), (t4, t5), (t5, t5k), (t5k, t6),
+                                        (t6, t7), (t7, t8)]):
         t[k] = hi - lo
     t["total"] = t8 - t1
     return t, decision

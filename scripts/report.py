@@ -731,7 +731,8 @@ def calibration_rule(name: str) -> str:
     """A calibration rule's name in words (stages.predict.calibration.rule_names)."""
     if name.startswith("familiarity_tiers_"):
         return f"one map per familiarity verdict and tier ({name.rsplit('_', 1)[1]} tiers)"
-    return {"pooled": "one map", "familiarity": "one map per familiarity verdict"}[name]
+    return {"pooled": "one map", "familiarity": "one map per familiarity verdict",
+            "familiarity_logistic": "one logistic map of the score and the familiarity score"}[name]
 
 
 @table("calibration")
@@ -744,6 +745,9 @@ def calibration(src: Sources) -> str:
     head, keys = ["frames", f"ECE, {rule}, fitted on calibrate alone"], ["ece_calibrate_only_map"]
     if by.startswith("familiarity_tiers"):
         head, keys = head + [f"ECE, one map per familiarity verdict, fitted on {roles}"], keys + ["ece_verdict_map"]
+    if by == "familiarity_logistic":
+        head, keys = (head + [f"ECE, one logistic map of the score alone, fitted on {roles}"],
+                      keys + ["ece_score_only_logistic_map"])
     if by != "pooled":
         head, keys = head + [f"ECE, one map, fitted on {roles}"], keys + ["ece_pooled_map"]
     head += [f"ECE, deployed: {rule}, fitted on {roles}"]
@@ -754,9 +758,10 @@ def calibration(src: Sources) -> str:
 def calibration_difference(src: Sources) -> str:
     perf = src.metrics("predict_obstacles")["performance"]
     rule = calibration_rule(perf.get("calibration_by", "pooled"))
-    cols = [(k, f"ECE, {rule} minus {calibration_rule(o)} [95 % CI]")
-            for k, o in (("competency_minus_pooled_map_ece", "pooled"), ("competency_minus_verdict_map_ece",
-                                                                         "familiarity"))
+    cols = [(k, f"ECE, {rule} minus {o} [95 % CI]")
+            for k, o in (("competency_minus_pooled_map_ece", "one map"),
+                         ("competency_minus_verdict_map_ece", "one map per familiarity verdict"),
+                         ("competency_minus_score_only_logistic_map_ece", "one logistic map of the score alone"))
             if any(k in perf[s] for s in ("holdout", "test"))]
     rows = [[s] + [ci(perf[s][k]) if k in perf[s] else DASH for k, _ in cols] for s in ("holdout", "test")]
     return md(["frames"] + [c for _, c in cols], rows)
@@ -764,16 +769,72 @@ def calibration_difference(src: Sources) -> str:
 
 @table("calibration_choice")
 def calibration_choice(src: Sources) -> str:
-    """The path-cross-validated ECE of each calibration rule on the calibration roles, and the
-    classifier's accuracy there by familiarity verdict."""
+    """The held-out ECE of each calibration rule on the calibration roles (path CV, and where the
+    choice was by transfer each role under the map of the others), and the classifier's accuracy
+    there by familiarity verdict."""
     perf = src.metrics("predict_obstacles")["performance"]
     cv = perf.get("calibration_cv") or {}
     roles = perf["calibration_roles"]
+    rules = sorted((r for r in cv if r not in ("accuracy", "criterion")),
+                   key=lambda r: (r != "pooled", r != "familiarity", r == "familiarity_logistic", r))
+    transfer = all("transfer" in cv[r] for r in rules) and bool(rules)
+    by_transfer = cv.get("criterion") == "transfer"
     rows = [[f"**{r}**" if r == perf.get("calibration_by") else r] + [f3(cv[r][x]) for x in roles] + [f3(cv[r]["mean"])]
-            for r in sorted((r for r in cv if r != "accuracy"), key=lambda r: (r != "pooled", r != "familiarity", r))]
-    rows += [[f"accuracy, {v} frames"] + [f3(cv["accuracy"][x][v]) for x in roles] + [DASH]
+            + ([f3(cv[r]["transfer"][x]) for x in roles] + [f3(cv[r]["transfer"]["mean"])] if transfer else [])
+            for r in rules]
+    rows += [[f"accuracy, {v} frames"] + [f3(cv["accuracy"][x][v]) for x in roles] + [DASH] * (1 + transfer * (len(roles) + 1))
              for v in ("familiar", "unfamiliar") if "accuracy" in cv]
-    return md(["calibration map", *(f"{x} (path CV)" for x in roles), "mean"], rows)
+    head = ["calibration map", *(f"{x} (path CV)" for x in roles),
+            "mean (path CV)" + ("" if by_transfer else ": chooses")]
+    if transfer:
+        head += [*(f"{x} (map of the others)" for x in roles),
+                 "mean (map of the others)" + (": chooses" if by_transfer else "")]
+    return md(head, rows)
+
+
+@table("performance_knn")
+def performance_knn(src: Sources) -> str:
+    """The default predictor beside the one the validation shift chooses with the deep-KNN feature
+    among the candidates (plots/checks/performance_knn.json), on the report roles and online."""
+    k = src.json_file("plots/checks/performance_knn.json")
+    d = src.metrics("predict_obstacles")
+    perf = d["performance"]
+
+    def cells(report: dict, triage: dict) -> list[str]:
+        return ([f"{f3(report[s]['competency']['auroc'])} / {f3(report[s]['competency']['ece'])}" for s in ("holdout", "test")]
+                + [ci(report["test"]["minus_msp"]), f"{n(triage['passed'])} at {f3(triage['passed_accuracy'])}"])
+    default = {s: {"competency": perf[s]["competency"], "minus_msp": perf[s]["competency_minus_msp"]}
+               for s in ("holdout", "test")}
+    svc = {(r["max_batch"], r["stored"], r["load"], r["clients"] or r["rate"]): r for r in k["service_2_workers"]}
+    closed = svc[("16", "100000", "closed", "50.0")]
+    t = src.csv("plots/benchmarks/online_throughput.csv", ("workers", "max_batch", "stored", "load", "clients",
+                                                           "requests_per_s", "server_cpu_ms_per_request"))
+    base = t[(t["workers"] == 2) & (t["max_batch"] == 16) & (t["stored"] == 100_000) & (t["load"] == "closed")
+             & (t["clients"] == 50)].iloc[0]
+    rows = [[f"default: {perf['features']}", ci(perf["choose_minus_text"])] + cells(default, d["triage"]["competency"])
+            + [DASH, f"{base['requests_per_s']} req/s, {base['server_cpu_ms_per_request']} ms CPU"],
+            [f"with deep KNN: {k['features_chosen']}", ci(k["choose_minus_text"])] + cells(k["report"], k["triage"])
+            + [f"{n(k['parity_23400_frames']['decision_mismatches'])} decision, "
+               f"{n(k['parity_23400_frames']['expected_accuracy_over_1e-6'])} expected accuracy "
+               f"(max {f3(k['parity_23400_frames']['expected_accuracy_max_abs_diff'])})",
+               f"{closed['requests_per_s']} req/s, {closed['server_cpu_ms_per_request']} ms CPU"]]
+    return md(["predictor", "shift AUROC minus the text's [95 %]", "holdout AUROC / ECE", "test AUROC / ECE", "test minus msp [95 %]", "triage passed",
+               "online vs offline, 23,400 frames", "service, 2 workers, 50 clients, 100k stored"], rows)
+
+
+@table("calibration_transfer")
+def calibration_transfer(src: Sources) -> str:
+    """The default run's map beside the one chosen by transfer (plots/checks/calibration_transfer.json),
+    on the report roles, with the analyzer's guarantee under each."""
+    t = src.json_file("plots/checks/calibration_transfer.json")
+    d = src.metrics("predict_obstacles")
+    perf, ltt = d["performance"], d["analyzer"]["learn_then_test"]
+    rows = [[f"path_cv (default): {perf['calibration_by']}", f3(perf["holdout"]["competency"]["ece"]),
+             f3(perf["test"]["competency"]["ece"]), n(ltt["valid_thresholds"]), n(d["triage"]["competency"]["passed"])],
+            [f"transfer: {t['calibration_by']}", f3(t["ece"]["holdout"]["ece"]), f3(t["ece"]["test"]["ece"]),
+             n(t["analyzer_learn_then_test"]["valid_thresholds"]), n(t["triage_passed"])]]
+    return md(["calibration_choice: map chosen", "ECE, holdout", "ECE, test world",
+               "Learn-then-Test thresholds valid on calibrate", "triage frames passed"], rows)
 
 
 @table("conditions")

@@ -976,16 +976,31 @@ class PerformancePredictorParams:
     mlp: MLPParams = spec(MLPParams(), doc="MLP")
     calibration: str = spec("isotonic", choices=("isotonic", "sigmoid"),
                             doc="calibration map fitted on the calibration split (isotonic or Platt)")
-    calibration_by: str = spec("auto", choices=("auto", "pooled", "familiarity", "familiarity_tiers"),
-                               doc="one map for every frame (pooled), one per familiarity verdict, or one per "
+    calibration_by: str = spec("auto", choices=("auto", "pooled", "familiarity", "familiarity_tiers",
+                                                "familiarity_logistic"),
+                               doc="one map for every frame (pooled), one per familiarity verdict, one per "
                                    "tier (each verdict's frames in k equal-count tiers of their familiarity "
-                                   "score, k from calibration_tiers); auto: the lowest mean ECE over the "
-                                   "calibration roles, cross-validated by path")
+                                   "score, k from calibration_tiers), or one logistic map of logit(score), "
+                                   "the familiarity score and their product; auto: the lowest mean held-out "
+                                   "ECE over the calibration roles (held out as calibration_choice says)")
+    calibration_choice: str = spec("path_cv", choices=("path_cv", "transfer"),
+                                   doc="how auto holds calibration rows out: path_cv (path folds over all of "
+                                       "them) or transfer (each calibration role scored by the map fitted on "
+                                       "the other roles alone: how the map carries to a world it never saw)")
     calibration_tiers: tuple[int, ...] = spec((2, 3, 4), ge=2, le=10,
                                               doc="the tier counts k the familiarity_tiers map is tried with")
-    features: str = spec("auto", choices=("auto", "topics_p_blocked", "topics_p_blocked_familiarity"),
-                         doc="topics + p(blocked) (the text) or with the familiarity score too; auto: the "
-                             "higher failure AUROC on the choose roles")
+    features: str = spec("auto", choices=("auto", "topics_p_blocked", "topics_p_blocked_familiarity",
+                                           "topics_p_blocked_knn"),
+                         doc="topics + p(blocked) (the text), or with the familiarity score or the deep-KNN "
+                             "familiarity of the classifier's features too; auto: the highest failure AUROC "
+                             "on the choose roles among feature_candidates")
+    feature_candidates: tuple[str, ...] = spec(("topics_p_blocked", "topics_p_blocked_familiarity"),
+                                               choices=("topics_p_blocked", "topics_p_blocked_familiarity",
+                                                        "topics_p_blocked_knn"),
+                                               doc="the feature sets auto chooses among; topics_p_blocked_knn "
+                                                   "is left out by default: chosen on the validation shift, it "
+                                                   "made the service's answers follow the classifier's rounding "
+                                                   "(docs/results/predictors_and_analyzer.md)")
     choose_roles: tuple[str, ...] = spec(("shift",), choices=("calibrate", "shift"),
                                          doc="frames the source, model kind and features are chosen on "
                                              "(calibrate: held-out train-world paths; shift: the "

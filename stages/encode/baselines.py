@@ -19,10 +19,12 @@ log = logging.getLogger(__name__)
 
 def score_baselines(features: np.ndarray, p_blocked: np.ndarray, blocked: np.ndarray, fit: np.ndarray,
                     groups: np.ndarray, head: tuple[np.ndarray, np.ndarray] | None, params,
-                    seconds: dict) -> tuple[dict[str, np.ndarray], MahalanobisFamiliarity]:
-    """Every baseline's score of every frame, and the fitted Mahalanobis model (a novelty channel
-    too); ``fit`` selects the rows the baselines may fit on (a seeded sample of
-    ``params.familiarity.max_fit_rows`` of them). ``seconds`` collects timings."""
+                    seconds: dict) -> tuple[dict[str, np.ndarray], dict[str, object]]:
+    """Every baseline's score of every frame, and the fitted models the online service scores new
+    frames with: ``mahalanobis`` (a novelty channel too) and ``knn`` (a performance-predictor
+    feature); ``fit`` selects the rows the baselines may fit on (a seeded sample of
+    ``params.familiarity.max_fit_rows`` of them); ``groups``: each frame's path (deep KNN skips a
+    frame's own path). ``seconds`` collects timings."""
     fp = params.familiarity
     rng = np.random.default_rng(params.seed)
     fit_idx = np.flatnonzero(fit)
@@ -47,7 +49,7 @@ def score_baselines(features: np.ndarray, p_blocked: np.ndarray, blocked: np.nda
         out["ash"] = ood_scores.ash_energy(feats, W, b)
         out["vim"] = ood_scores.ViM(W, b).fit(feats[sample]).score_samples(feats)
         seconds["logit_baselines"] = time.perf_counter() - t0
-    return out, maha
+    return out, {"mahalanobis": maha, "knn": knn}
 
 
 def parce_baseline(images: np.ndarray, fit: np.ndarray, calibrate: np.ndarray, p_blocked: np.ndarray, params,

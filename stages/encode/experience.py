@@ -174,8 +174,9 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
     seconds: dict[str, float] = {}
     fam, threshold, table = bank_similarity(layout, groups, correct, fit, cal, params.similarity, blocks, seconds)
 
-    base, maha = baselines.score_baselines(features, meta["p_blocked"].to_numpy(), meta["blocked"].to_numpy(), fit,
-                                     groups, head, params, seconds)
+    # deep KNN's groups are the path keys themselves: the online service names a recorded frame's path so
+    base, fitted = baselines.score_baselines(features, meta["p_blocked"].to_numpy(), meta["blocked"].to_numpy(),
+                                             fit, path_keys(meta), head, params, seconds)
     scores = {"similar_count": fam.similar_count.astype(float), "neg_min_kl": -fam.min_kl,
               "neg_kth_kl": -fam.kth_kl, **base}
     model, sel_table, ablation = None, [], pd.DataFrame()
@@ -194,7 +195,8 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
                                  else None)
         model, sel_table, channel_scores = fit_novelty(x, meta, encoded, params)
         if "cnn_mahalanobis" in model.channels:
-            model.models["cnn_mahalanobis"] = maha       # the online service scores new frames with it
+            model.models["cnn_mahalanobis"] = fitted["mahalanobis"]   # the online service scores new frames with it
+        model.knn = fitted["knn"]                        # ... and the predictor's deep-KNN feature with this
         if "reconstruction" in model.channels:
             # ... and its per-cell errors with this (without its wall-clock log: identical runs, identical bytes)
             autoencoder.training_log = {k: v for k, v in autoencoder.training_log.items() if k != "seconds"}
@@ -287,10 +289,14 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
     return model, table, channel_scores
 
 
+def path_keys(meta: pd.DataFrame) -> np.ndarray:
+    """Each frame's "world/path", the key the online service is given for a recorded frame."""
+    return (meta["world"].astype(str) + "/" + meta["path"].astype(str)).to_numpy()
+
+
 def _path_groups(meta: pd.DataFrame) -> np.ndarray:
     """One id per (world, path): a train-world frame never counts its own path as experience."""
-    key = meta["world"].astype(str) + "/" + meta["path"].astype(str)
-    return pd.factorize(key)[0].astype(np.int64)
+    return pd.factorize(path_keys(meta))[0].astype(np.int64)
 
 
 def fault_headline(meta: pd.DataFrame, similar: np.ndarray) -> dict:

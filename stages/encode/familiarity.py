@@ -27,7 +27,6 @@ from sklearn.base import BaseEstimator
 from sklearn.covariance import LedoitWolf
 from sklearn.decomposition import PCA
 from sklearn.metrics import roc_auc_score, roc_curve
-from sklearn.neighbors import NearestNeighbors
 from sklearn.preprocessing import normalize
 from sklearn.utils.validation import check_array, check_consistent_length, check_is_fitted, column_or_1d
 
@@ -74,6 +73,9 @@ def _group_codes(fitted: np.ndarray, query: np.ndarray) -> tuple[np.ndarray, np.
     return fit_codes, q_codes, counts
 
 
+SCREEN_EXTRA = 32     # screened rows measured exactly beyond k (KNNFamiliarity)
+
+
 class KNNFamiliarity(BaseEstimator):
     """Deep nearest-neighbour familiarity (Sun et al. 2022): − distance to the k-th nearest training row.
 
@@ -96,19 +98,29 @@ class KNNFamiliarity(BaseEstimator):
     The search asks for k + m neighbours, m the size of the largest fitted group among the batch's
     query groups; at most m of them can be skipped, so k remain and the answer is exact.
 
+    The search is written here for the online service's latency: scikit-learn's brute-force search
+    upcasts the float32 rows to float64 chunk by chunk, 23 ms for one query against 6,000 × 4096 rows
+    on one core (``python -m benchmarks.online``), where one float32 matrix product takes 3 ms. That
+    product screens the fitted rows (squared distances ‖z‖² + ‖q‖² − 2 z·q); the ``k + SCREEN_EXTRA``
+    nearest are then measured exactly, Σ (z − q)² in float64, and the k-th of those is the answer. A
+    row is misplaced only if the product's rounding (~1e-6 on unit rows, typically) moved it past
+    SCREEN_EXTRA others; the answer is then computed the same way whatever the BLAS thread count
+    (a near tie can flip a float32 ranking, not a float64 difference). Tested against SciPy's exact
+    distances.
+
     Parameters
     ----------
     k : int, default 50
         Which neighbour's distance is the score (1 = the nearest).
     batch_size : int, default 1024
-        Query rows per neighbour search. Bounds the memory of the returned neighbour arrays,
-        batch_size × (k + m) × 12 bytes (m = 0 without groups); scikit-learn chunks the distance
-        computation itself.
+        Query rows per screening product (batch_size × n_fitted × 12 bytes).
 
     Attributes
     ----------
-    nn_ : sklearn.neighbors.NearestNeighbors
-        Brute-force Euclidean search over the normalised fitted rows (float32).
+    reference_ : ndarray (n_fitted, d) of float32
+        The L2-normalised fitted rows.
+    reference_sq_ : ndarray (n_fitted,) of float64
+        Their squared norms.
     groups_ : ndarray (n_fitted,) or None
         The fitted rows' group ids, if given.
     n_samples_fit_ : int
@@ -126,6 +138,7 @@ class KNNFamiliarity(BaseEstimator):
         ----------
         X : array_like (n, d)
             In-distribution (training) features. Stored as float32: 10,000 × 4096 rows take 160 MB.
+
         y : ignored
         groups : array_like (n,) or None
             A group id per row (any sortable type), for exclusion when scoring.
@@ -140,7 +153,9 @@ class KNNFamiliarity(BaseEstimator):
             groups = column_or_1d(groups)
             check_consistent_length(X, groups)
         self.groups_ = groups
-        self.nn_ = NearestNeighbors(algorithm="brute", metric="euclidean").fit(normalize(X))
+        self.reference_ = np.ascontiguousarray(normalize(X), dtype=np.float32)
+        # their squared norms (1, or 0 for a zero row), once: a pass over every row costs more than the search
+        self.reference_sq_ = np.einsum("ij,ij->i", self.reference_, self.reference_, dtype=np.float64)
         self.n_samples_fit_ = n
         self.n_features_in_ = X.shape[1]
         return self
@@ -165,7 +180,7 @@ class KNNFamiliarity(BaseEstimator):
             If groups are given here but were not fitted, or a query's group leaves fewer than k
             fitted rows of other groups.
         """
-        check_is_fitted(self, "nn_")
+        check_is_fitted(self, "reference_")
         X = check_array(X, dtype=np.float32)
         if X.shape[1] != self.n_features_in_:
             raise ValueError(f"X has {X.shape[1]} features, but {type(self).__name__} was fitted with "
@@ -186,19 +201,23 @@ class KNNFamiliarity(BaseEstimator):
                 i = int(np.argmax(short))
                 raise ValueError(f"query group {groups[i]!r} holds {own[i]} of the {n_fit} fitted rows, "
                                  f"leaving fewer than k = {k} rows of other groups")
+        ref, ref_sq = self.reference_, self.reference_sq_
         out = np.empty(len(Z), dtype=np.float64)
         for start in range(0, len(Z), self.batch_size):
             stop = min(start + self.batch_size, len(Z))
-            if q_codes is None:
-                dist, _ = self.nn_.kneighbors(Z[start:stop], n_neighbors=k)
-                out[start:stop] = dist[:, k - 1]
-                continue
-            qc = q_codes[start:stop]
-            m = int(counts[qc[qc >= 0]].max()) if (qc >= 0).any() else 0
-            dist, ind = self.nn_.kneighbors(Z[start:stop], n_neighbors=min(k + m, n_fit))
-            dist = dist.astype(np.float64)
-            dist[fit_codes[ind] == qc[:, None]] = np.inf    # code −1 never matches a fitted row
-            out[start:stop] = np.partition(dist, k - 1, axis=1)[:, k - 1]
+            q = Z[start:stop]
+            d2 = (ref_sq[None, :] + np.einsum("ij,ij->i", q, q, dtype=np.float64)[:, None]) - 2.0 * (q @ ref.T)
+            if q_codes is not None:
+                d2[fit_codes[None, :] == q_codes[start:stop, None]] = np.inf   # code −1 matches no fitted row
+            m = min(k + SCREEN_EXTRA, n_fit)
+            near = np.argpartition(d2, m - 1, axis=1)[:, :m]
+            q64 = q.astype(np.float64)
+            diff = np.empty((m, ref.shape[1]), np.float64)        # reused: a fresh array per query costs more
+            for i in range(len(q)):
+                rows = near[i][np.isfinite(d2[i, near[i]])]       # an excluded row is never a neighbour
+                np.subtract(ref[rows], q64[i], out=diff[:len(rows)])
+                exact = np.einsum("ij,ij->i", diff[:len(rows)], diff[:len(rows)])
+                out[start + i] = np.sqrt(np.partition(exact, k - 1)[k - 1])
         return out
 
     def score_samples(self, X, groups=None) -> np.ndarray:

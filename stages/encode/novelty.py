@@ -239,6 +239,10 @@ class NoveltyModel:
     window: int = 10                                  # a stream's verdict: its last frames' familiarity,
     window_aggregate: str = "mean"                    # ... aggregated so (stages.encode.window.AGGREGATES):
     window_threshold: float = float("-inf")           # ... unfamiliar environment below this
+    # the practitioner's deep KNN on the classifier's features (stages.encode.familiarity.KNNFamiliarity,
+    # fitted on fit frames by the baselines): not a channel here, a feature the performance predictor may
+    # choose; kept with the familiarity model so the service scores new frames with the same fit
+    knn: object | None = None
 
     FORMAT = "caml.novelty_model/1"
 

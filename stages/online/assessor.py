@@ -106,6 +106,9 @@ class OnlineAssessor:
         self.encoder = ExperienceEncoder.load(root / ENCODER)
         self.novelty = novelty.NoveltyModel.load(root / NOVELTY)
         self.model = CompetencyModel.load(root / MODEL)
+        if "knn" in self.model.performance.feature_names and getattr(self.novelty, "knn", None) is None:
+            raise artifacts.ArtifactError(f"{root / NOVELTY}: the performance predictor reads the deep-KNN score, "
+                                          f"but this novelty model keeps no deep-KNN fit (rerun encode_obstacles)")
         bank_path = root / BANK
         meta = artifacts.read_params(bank_path) if bank_path.exists() else None
         if not meta:
@@ -217,6 +220,15 @@ class OnlineAssessor:
                                  m.colour_bins if "colour_rarity" in m.channels else None)
         return m.familiarity(x, self.ingested_novelty), m.embed(x)
 
+    def knn_familiarity(self, features: np.ndarray, own_paths: list[str] | None = None) -> np.ndarray | None:
+        """The deep-KNN familiarity of the classifier's features as encode_obstacles scored it (None
+        where the performance predictor does not read it), rounded to float32 as the pipeline stores it; ``own_paths`` as in
+        :meth:`_assess`: a recorded frame's own path is skipped, as offline."""
+        if "knn" not in self.model.performance.feature_names:
+            return None                 # the predictor does not read it: no search
+        groups = None if own_paths is None else np.asarray(own_paths, dtype=object)
+        return self.novelty.knn.score_samples(features, groups=groups).astype(np.float32).astype(np.float64)
+
     def assess_images(self, images: np.ndarray, frame_ids: list | None = None,
                       own_paths: list[str] | None = None) -> list[dict]:
         """The assessment of each frame as a JSON-ready dict (see :meth:`_assess`)."""
@@ -250,6 +262,8 @@ class OnlineAssessor:
         t3 = time.perf_counter()
         familiarity, embedding = self.familiarity(images, layout, words, fam.kth_kl, features)
         t4 = time.perf_counter()
+        knn = self.knn_familiarity(features, own_paths)
+        t4k = time.perf_counter()
         model = self._model_with_labels()
         assessed = assess_batch(FrameEvidence(topics, p_blocked.astype(np.float64), fam.similar_count,
                                               fam.historical_accuracy, self.encoder_version,
@@ -257,10 +271,11 @@ class OnlineAssessor:
                                               # as stored offline (float32 Parquet): the trees split on it
                                               familiarity.astype(np.float32).astype(np.float64),
                                               None if ingested is None else ingested.similar_count,
-                                              None if ingested is None else ingested.historical_accuracy), model)
+                                              None if ingested is None else ingested.historical_accuracy,
+                                              knn=knn), model)
         t5 = time.perf_counter()
         per = {"classifier": (t1 - t0), "encoder": (t2 - t1), "similarity": (t3 - t2), "familiarity": (t4 - t3),
-               "assessment": (t5 - t4)}
+               **({} if knn is None else {"knn": t4k - t4}), "assessment": (t5 - t4k)}
         out = []
         for i, a in enumerate(assessed):
             d = a.to_dict()
@@ -273,6 +288,7 @@ class OnlineAssessor:
                                        for s, c in enumerate(counts) if c > 0},
                 "min_kl": float(fam.min_kl[i]), "kth_kl": float(fam.kth_kl[i]),
                 "familiarity": float(familiarity[i]),
+                "knn": None if knn is None else float(knn[i]),
                 "thresholds": {"min_similar": model.thresholds.min_similar,
                                "min_familiarity": self.novelty.threshold,
                                "min_expected_accuracy": model.thresholds.min_expected_accuracy},

@@ -165,7 +165,14 @@ class Calibration:
     split further into tiers of their familiarity score at ``tier_cuts`` (quantiles of the rows it was
     fitted on; a frame at a cut goes to the tier above), a map each: a frame that only just passes
     the verdict is not mapped as a typical familiar one. A tier with too few rows keeps its verdict's
-    map. Such a map needs each frame's familiarity score too."""
+    map. Such a map needs each frame's familiarity score too.
+
+    By familiarity score, continuously (method ``familiarity_logistic``, ``coef`` set): one logistic
+    regression of the outcome on logit(score), the familiarity score and their product. Tiers and
+    verdicts are fitted on the familiarity range the calibration rows span; a frame less familiar
+    than any of them gets the least familiar tier's map, while the logistic map goes on lowering its
+    probability with its familiarity score. Without a familiarity score (``coef`` of two numbers: the
+    one-thing ablation) it is Platt scaling on logit(score)."""
 
     method: str = "none"
     knots_x: list[float] = field(default_factory=list)
@@ -175,6 +182,7 @@ class Calibration:
     unfamiliar: "Calibration | None" = None
     tier_cuts: list[float] | None = None
     tier_maps: "list[Calibration] | None" = None
+    coef: list[float] | None = None        # familiarity_logistic: weights of logit(s), f, logit(s)·f, bias
 
     def __post_init__(self) -> None:
         # read back from a predictor's JSON header
@@ -215,6 +223,23 @@ class Calibration:
             return cls("sigmoid", a=float(lr.coef_[0, 0]), b=float(lr.intercept_[0]))
         raise ValueError(f"calibration must be 'isotonic' or 'sigmoid', got {method!r}")
 
+    @classmethod
+    def fit_familiarity_logistic(cls, score: np.ndarray, outcome: np.ndarray,
+                                 familiarity: np.ndarray | None) -> "Calibration":
+        """The logistic map of logit(score), the familiarity score and their product (``familiarity``
+        None: of logit(score) alone)."""
+        score, outcome = np.asarray(score, float), np.asarray(outcome, bool)
+        if familiarity is not None:
+            familiarity = np.asarray(familiarity, float)
+            if familiarity.shape != score.shape or not np.isfinite(familiarity).all():
+                raise ValueError(f"calibration by familiarity score needs a finite familiarity score per row "
+                                 f"({score.shape[0]} scores, {familiarity.shape[0]} familiarity scores)")
+        if len(np.unique(outcome)) < 2:
+            raise ValueError(f"calibration by familiarity score needs right and wrong rows, got {len(outcome)} "
+                             f"rows all {'right' if outcome.all() else 'wrong'}")
+        lr = LogisticRegression(C=1e6, max_iter=5000).fit(_logistic_inputs(score, familiarity), outcome.astype(int))
+        return cls("familiarity_logistic", coef=[*map(float, lr.coef_[0]), float(lr.intercept_[0])])
+
     def _with_tiers(self, method: str, score: np.ndarray, outcome: np.ndarray, familiarity: np.ndarray,
                     tiers: int) -> "Calibration":
         """This map with its rows split into ``tiers`` familiarity tiers, a map each (this one where a
@@ -235,6 +260,14 @@ class Calibration:
 
     def __call__(self, score, familiar=None, familiarity=None) -> np.ndarray:
         score = np.asarray(score, float)
+        if self.method == "familiarity_logistic":
+            if len(self.coef) == 2:
+                x = _logistic_inputs(score.ravel(), None)
+            elif familiarity is None:
+                raise ValueError("this calibration map is by familiarity score: pass each frame's familiarity score")
+            else:
+                x = _logistic_inputs(score.ravel(), np.broadcast_to(np.asarray(familiarity, float), score.shape).ravel())
+            return _sigmoid(x @ self.coef[:-1] + self.coef[-1]).reshape(score.shape)
         if not self.by_familiarity:
             return self._map(score)
         if familiar is None:
@@ -255,19 +288,34 @@ class Calibration:
         if self.method == "isotonic":
             return np.interp(score, self.knots_x, self.knots_y)
         if self.method == "sigmoid":
-            return 1.0 / (1.0 + np.exp(-(self.a * score + self.b)))
+            return _sigmoid(self.a * score + self.b)
         return score
 
     def to_dict(self) -> dict:
         """Plain numbers for a JSON header; a pooled map has no ``unfamiliar`` key, a map by verdict no
-        ``tier_cuts`` / ``tier_maps`` keys (the header formats written before those existed)."""
-        nested = ("unfamiliar", "tier_cuts", "tier_maps")
+        ``tier_cuts`` / ``tier_maps`` keys, any but the logistic one no ``coef`` (the header formats
+        written before those existed)."""
+        nested = ("unfamiliar", "tier_cuts", "tier_maps", "coef")
         d = {k: v for k, v in vars(self).items() if k not in nested}
         if self.unfamiliar is not None:
             d["unfamiliar"] = self.unfamiliar.to_dict()
         if self.tier_maps is not None:
             d["tier_cuts"], d["tier_maps"] = list(self.tier_cuts), [m.to_dict() for m in self.tier_maps]
+        if self.coef is not None:
+            d["coef"] = list(self.coef)
         return d
+
+
+def _logistic_inputs(score: np.ndarray, familiarity: np.ndarray | None) -> np.ndarray:
+    """The logistic map's inputs: logit(score) (clipped to 1e-6 from 0 and 1, where the model's
+    probability saturates), with the familiarity score f and logit(score)·f."""
+    p = np.clip(np.asarray(score, float), 1e-6, 1 - 1e-6)
+    ls = np.log(p / (1 - p))
+    return ls[:, None] if familiarity is None else np.column_stack([ls, familiarity, ls * familiarity])
+
+
+def _sigmoid(z: np.ndarray) -> np.ndarray:
+    return 1.0 / (1.0 + np.exp(-z))
 
 
 @dataclass

@@ -42,6 +42,14 @@ def test_online_assessment_equals_the_stage_outputs(tiny_obstacle_repo, assessor
     # the familiarity score: the same channels, references and rule as encode_obstacles
     np.testing.assert_allclose([o["familiarity"] for o in online], fam["familiarity"], rtol=1e-5, atol=1e-5)
     assert [o["familiar"] for o in online] == offline["familiar"].tolist()
+    # deep KNN of the classifier's features (a predictor's feature when chosen): encode_obstacles' fit,
+    # a recorded frame's own path skipped as offline; online features differ from the recorded ones
+    # by the convolution's rounding (~1e-6)
+    own = [f"{t['world']}/{p}" for t, p in zip(truth, paths)]
+    knn = assessor.novelty.knn.score_samples(assessor.classify(images)[1], groups=np.asarray(own, dtype=object))
+    np.testing.assert_allclose(knn, fam["knn"], rtol=0, atol=1e-4)
+    uses_knn = "knn" in assessor.model.performance.feature_names
+    assert all((o["knn"] is not None) == uses_knn for o in online)
     assert [o["strategy"] for o in online] == offline["predicted_strategy"].tolist()
     assert [o["decision"] for o in online] == offline["decision"].tolist()
     np.testing.assert_allclose([o["expected_accuracy"] for o in online], offline["expected_accuracy"], atol=1e-6)

@@ -70,6 +70,30 @@ def test_knn_equals_brute_force_kth_distance_on_normalised_rows(data):
     np.testing.assert_allclose(KNNFamiliarity(k=7).fit(train).score_samples(5 * test_in), got, atol=1e-5)
 
 
+def test_knn_is_exact_in_float64_on_near_duplicates_under_any_thread_count():
+    """Frames of one path are near duplicates: their squared distances (~1e-6) drown in a float32 dot
+    product's rounding, so the screened rows are measured again in float64. Exact against SciPy on
+    the stored float32 rows, and bit-identical under 1 and 2 BLAS threads."""
+    from threadpoolctl import threadpool_limits
+
+    rng = np.random.default_rng(11)
+    centres = np.abs(rng.normal(size=(20, 4096))).astype(np.float32)
+    train = np.repeat(centres, 30, axis=0) * (1 + 1e-3 * rng.normal(size=(600, 4096))).astype(np.float32)
+    query = centres[:8] * (1 + 1e-3 * rng.normal(size=(8, 4096))).astype(np.float32)
+    knn = KNNFamiliarity(k=10, batch_size=3).fit(train)
+    Z = knn.reference_.astype(np.float64)
+    from sklearn.preprocessing import normalize
+    Q = normalize(query).astype(np.float64)                 # the query as the estimator normalises it
+    want = np.sort(cdist(Q, Z), axis=1)[:, 9]
+    with threadpool_limits(1):
+        one = knn.kth_distance(query)
+    with threadpool_limits(2):
+        two = knn.kth_distance(query)
+    np.testing.assert_allclose(one, want, rtol=1e-9)
+    np.testing.assert_array_equal(one, two)
+    assert (want < 0.05).all()                               # the case this is about: close neighbours
+
+
 def test_group_exclusion_skips_the_querys_own_group(data):
     train = data[0][:60]
     groups = np.repeat(np.arange(12), 5)                     # 12 "paths" of 5 frames

@@ -120,7 +120,8 @@ def test_cross_validated_ece_is_the_out_of_fold_ece_per_role():
 def test_choose_takes_the_verdict_where_it_tells_the_worlds_apart_and_it_buys_nothing_where_it_is_noise():
     d = world(4000, 6)
     chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"],
-                                                    d["familiarity"], d["role"], d["groups"], 5)
+                                                    d["familiarity"], d["role"], d["groups"], 5,
+                                                    calibration.rule_names((2,)), "path_cv")
     assert chosen == "familiarity"                     # the tiers split on noise: they cost, not buy
     assert record["familiarity_tiers_2"]["mean"] > record["familiarity"]["mean"]
     assert record["familiarity"]["mean"] < record["pooled"]["mean"] - 0.03
@@ -135,10 +136,12 @@ def test_choose_keeps_the_pooled_map_on_a_tie():
     d = world(1000, 8)
     everyone = np.ones(1000, bool)       # one verdict for all: the per-verdict map is the pooled one,
     same = np.zeros(1000)                # one score for all: no frame is under the median, no low tier
-    chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], everyone, same, d["role"],
-                                                    d["groups"], 5)
-    assert record["familiarity"]["mean"] == record["familiarity_tiers_2"]["mean"] == record["pooled"]["mean"]
-    assert chosen == "pooled"
+    isotonic_rules = ("pooled", "familiarity", "familiarity_tiers_2")   # the logistic map is another map
+    for criterion in ("transfer", "path_cv"):
+        chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], everyone, same,
+                                                        d["role"], d["groups"], 5, isotonic_rules, criterion)
+        assert record["familiarity"]["mean"] == record["familiarity_tiers_2"]["mean"] == record["pooled"]["mean"]
+        assert chosen == "pooled"
 
 
 def test_choose_keeps_the_pooled_map_when_there_are_too_few_paths():
@@ -221,8 +224,9 @@ def test_choose_takes_the_tiers_where_the_score_tells_the_familiar_frames_apart(
     d = world(4000, 11, tier_drop=0.25)
     chosen, record = calibration.choose_calibration("isotonic", d["score"], d["correct"], d["familiar"],
                                                     d["familiarity"], d["role"], d["groups"], 5,
-                                                    calibration.rule_names((2, 3)))
-    assert set(record) == {"pooled", "familiarity", "familiarity_tiers_2", "familiarity_tiers_3", "accuracy"}
+                                                    calibration.rule_names((2, 3)), "path_cv")
+    assert set(record) == {"pooled", "familiarity", "familiarity_tiers_2", "familiarity_tiers_3",
+                           "familiarity_logistic", "accuracy", "criterion"}
     assert chosen == "familiarity_tiers_2"               # the drop is at the median: two tiers see it
     assert record["familiarity_tiers_2"]["mean"] < record["familiarity"]["mean"] < record["pooled"]["mean"]
     # the tiers survive the predictor's JSON header
@@ -242,3 +246,72 @@ def test_choose_takes_the_tiers_where_the_score_tells_the_familiar_frames_apart(
                                              d["familiarity"]))
     header = json.loads(header_path(verdict.save(tmp_path / "verdict.joblib")).read_text())
     assert sorted(header["calibration"]) == ["a", "b", "knots_x", "knots_y", "method", "unfamiliar"]
+
+
+def familiarity_world(n: int, seed: int) -> dict:
+    """Accuracy falls with the familiarity score f, as logit(P(right)) = logit(score) + 1.5·f; the train
+    world (calibrate) spans f in [0, 1], the shift world [−1.5, 0], so a map fitted on one role must
+    carry to familiarity scores it never saw."""
+    rng = np.random.default_rng(seed)
+    score = rng.uniform(0.5, 0.99, n)
+    role = np.where(np.arange(n) < n // 2, "calibrate", "shift")
+    familiarity = np.where(role == "calibrate", rng.uniform(0, 1, n), rng.uniform(-1.5, 0, n))
+    p = 1 / (1 + np.exp(-(np.log(score / (1 - score)) + 1.5 * familiarity)))
+    return {"score": score, "correct": rng.uniform(size=n) < p, "familiar": familiarity > 0,
+            "familiarity": familiarity, "role": role, "groups": np.arange(n) // 20}
+
+
+def test_the_logistic_map_is_the_librarys_logistic_regression_of_logit_score_and_familiarity(tmp_path):
+    d = familiarity_world(3000, 13)
+    cal = calibration.fit_rule("familiarity_logistic", "isotonic", d["score"], d["correct"], d["familiar"],
+                               d["familiarity"])
+    ls = np.log(d["score"] / (1 - d["score"]))
+    X = np.c_[ls, d["familiarity"], ls * d["familiarity"]]
+    lr = LogisticRegression(C=1e6, max_iter=5000).fit(X, d["correct"].astype(int))
+    np.testing.assert_allclose(cal(d["score"], d["familiar"], d["familiarity"]), lr.predict_proba(X)[:, 1],
+                               atol=1e-9)
+    assert cal.coef[:2] == pytest.approx([1.0, 1.5], abs=0.3)          # the world's own law, recovered
+    # the verdict plays no part; the familiarity score does
+    np.testing.assert_array_equal(cal(d["score"], ~d["familiar"], d["familiarity"]),
+                                  cal(d["score"], d["familiar"], d["familiarity"]))
+    with pytest.raises(ValueError, match="by familiarity score: pass each frame's familiarity score"):
+        cal([0.5], [True])
+    with pytest.raises(ValueError, match="needs right and wrong rows"):
+        Calibration.fit_familiarity_logistic(d["score"][:50], np.ones(50, bool), d["familiarity"][:50])
+    # the one-thing ablation: the familiarity score removed, logistic in logit(score) alone
+    alone = Calibration.fit_familiarity_logistic(d["score"], d["correct"], None)
+    lr1 = LogisticRegression(C=1e6, max_iter=5000).fit(ls[:, None], d["correct"].astype(int))
+    np.testing.assert_allclose(alone(d["score"]), lr1.predict_proba(ls[:, None])[:, 1], atol=1e-9)
+    # the map survives the predictor's JSON header; other maps' headers carry no coef key
+    model = make_model("hgb", TreeModelParams(max_iter=10), MLPParams(), 0).fit(d["score"][:, None], d["correct"])
+    loaded = Predictor.load(Predictor("hgb", model, ["s"], [False, True], cal).save(tmp_path / "perf.joblib"))
+    assert loaded.calibration == cal
+    assert "coef" not in Calibration.fit("isotonic", d["score"], d["correct"]).to_dict()
+
+
+def test_transfer_chooses_the_map_that_carries_to_an_unseen_familiarity_range_path_cv_need_not():
+    d = familiarity_world(6000, 14)
+    args = ("isotonic", d["score"], d["correct"], d["familiar"], d["familiarity"], d["role"], d["groups"], 5,
+            calibration.rule_names((2, 3)))
+    chosen, record = calibration.choose_calibration(*args, criterion="transfer")
+    assert record["criterion"] == "transfer" and chosen == "familiarity_logistic"
+    for rule in ("pooled", "familiarity", "familiarity_tiers_2", "familiarity_tiers_3"):
+        # isotonic maps hold their edge value past the familiarity range they were fitted on
+        assert record[rule]["transfer"]["mean"] > record["familiarity_logistic"]["transfer"]["mean"] + 0.02, record
+    # each role under the map of the other alone, by hand
+    for held in ("calibrate", "shift"):
+        h, t = d["role"] == held, d["role"] != held
+        cal = Calibration.fit_familiarity_logistic(d["score"][t], d["correct"][t], d["familiarity"][t])
+        ece = risk.expected_calibration_error(d["correct"][h], cal(d["score"][h], None, d["familiarity"][h]))
+        assert record["familiarity_logistic"]["transfer"][held] == pytest.approx(ece, abs=1e-4)
+    # path CV records the same figures, transfer's too; only the criterion that chooses differs
+    _, cv = calibration.choose_calibration(*args, criterion="path_cv")
+    assert cv["criterion"] == "path_cv"
+    assert {r: cv[r] for r in cv if r != "criterion"} == {r: record[r] for r in record if r != "criterion"}
+    with pytest.raises(ValueError, match="calibration_choice must be one of transfer, path_cv, got 'both'"):
+        calibration.choose_calibration(*args, criterion="both")
+    # one role: nothing to transfer to, path CV
+    one = d["role"] == "calibrate"
+    _, rec = calibration.choose_calibration("isotonic", *(d[k][one] for k in ("score", "correct", "familiar",
+                                                                              "familiarity", "role", "groups")), 5)
+    assert rec["criterion"] == "path_cv"

@@ -25,13 +25,16 @@ def test_feature_names_per_set():
 @pytest.mark.parametrize("feature_set", feat.FEATURE_SETS)
 def test_build_matches_the_names(feature_set):
     X = feat.build(feature_set, TOPICS, P, [0, 3, 2], [0.8, 0.6, 0.9], 0.75, n_topics=3,
-                   familiarity=[-0.1, -3.0, -9.5])
+                   familiarity=[-0.1, -3.0, -9.5], knn=[-0.01, -0.2, -1.5])
     assert X.shape == (3, len(feat.feature_names(feature_set, 3)))
     np.testing.assert_array_equal(X[:, :3], TOPICS)                      # topics first, unchanged
     if feature_set != "topics":
         np.testing.assert_array_equal(X[:, 3], P)                        # then p_blocked
     if feature_set == "topics_p_blocked_familiarity":
         np.testing.assert_array_equal(X[:, 4], [-0.1, -3.0, -9.5])       # then the familiarity score
+    if feature_set == "topics_p_blocked_knn":
+        np.testing.assert_array_equal(X[:, 4], [-0.01, -0.2, -1.5])      # ... or the deep-KNN score
+        assert feat.feature_names(feature_set, 3)[-1] == "knn"
 
 
 def test_familiarity_features_need_finite_scores():
@@ -39,6 +42,10 @@ def test_familiarity_features_need_finite_scores():
         feat.build("topics_p_blocked_familiarity", TOPICS, P)
     with pytest.raises(ValueError, match="familiarity must be 3 finite scores"):
         feat.build("topics_p_blocked_familiarity", TOPICS, P, familiarity=[0.0, np.nan, 1.0])
+    with pytest.raises(ValueError, match="needs the knn score"):
+        feat.build("topics_p_blocked_knn", TOPICS, P, familiarity=[0.0, -1.0, -2.0])
+    with pytest.raises(ValueError, match="knn must be 3 finite scores, got 2"):
+        feat.build("topics_p_blocked_knn", TOPICS, P, knn=[-0.1, -0.2])
 
 
 def test_build_one_frame_from_a_vector():

@@ -53,7 +53,8 @@ def feature_labels(n_topics: int) -> dict[str, str]:
     interp = (artifacts.read_params(lift_path) or {}).get("interpreter", {})
     tnames = topic_names(lift, n_topics, interp.get("top_labels", 3), interp.get("min_lift", 1.5))
     label = {f"topic_{k:02d}": (f"topic {k} ({n})" if n else f"topic {k}") for k, n in enumerate(tnames)}
-    label.update({"p_blocked": "the classifier's p(blocked)", "familiarity": "the familiarity score"})
+    label.update({"p_blocked": "the classifier's p(blocked)", "familiarity": "the familiarity score",
+                  "knn": "the classifier's features near its training frames (deep KNN)"})
     return label
 
 
@@ -98,7 +99,8 @@ def assess_frames(frames: Frames, model: CompetencyModel, encoder_version: str |
     t = frames.table
     evidence = FrameEvidence(frames.topics, t["p_blocked"].to_numpy(np.float64), t["similar_count"].to_numpy(),
                              t["historical_accuracy"].to_numpy(np.float64), encoder_version,
-                             t["familiar"].to_numpy(bool), t["familiarity"].to_numpy(np.float64))
+                             t["familiar"].to_numpy(bool), t["familiarity"].to_numpy(np.float64),
+                             knn=t["knn"].to_numpy(np.float64))
     return assess_batch(evidence, model)
 
 

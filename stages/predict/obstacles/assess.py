@@ -43,6 +43,8 @@ class FrameEvidence:
     # classifier's accuracy on them (NaN: none); offline there are none, and the analyzer's gate is off
     ingested_count: np.ndarray | int | None = None
     ingested_accuracy: np.ndarray | float | None = None
+    knn: np.ndarray | float | None = None   # the deep-KNN familiarity of the classifier's features (a
+                                            # predictor's feature; stages.encode.familiarity.KNNFamiliarity)
 
 
 @dataclass(frozen=True)
@@ -248,7 +250,7 @@ def assess_batch(ev: FrameEvidence, model: CompetencyModel) -> list[Assessment]:
                          "ingested accuracies")
     xs = feat.build(model.strategy_features, topics, ev.p_blocked, n_topics=model.n_topics)
     xp = feat.build(model.performance_features, topics, ev.p_blocked, count, hist, model.prior_accuracy,
-                    n_topics=model.n_topics, familiarity=ev.familiarity)
+                    n_topics=model.n_topics, familiarity=ev.familiarity, knn=ev.knn)
     sp = model.strategy.proba(xs)
     s_idx = np.argmax(sp, axis=1)
     strategy = np.asarray(model.strategy.classes)[s_idx]

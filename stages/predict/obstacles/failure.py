@@ -82,8 +82,9 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
                    pp: PerformancePredictorParams, seed: int) -> FailureReport:
     """Failure detection of every score on holdout, test and both together (paired bootstrap
     differences by path ``groups``), plus the chosen predictor's ECE with each map that differs from
-    the deployed one in one thing: fitted on ``calib`` only (the same rule), and pooled (the calibration
-    roles, one map for every frame)."""
+    the deployed one in one thing: fitted on ``calib`` only (the same rule), without the tiers (the
+    verdict's maps) or without the familiarity score (the logistic map of the score alone); and the
+    practitioner's map, one isotonic map for every frame of the calibration roles."""
     c, score = np.flatnonzero(calib), scores["competency"]
     rule, _ = calibration.parse_rule(perf.calibration_by)
     by_fam = rule != "pooled"
@@ -92,6 +93,9 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
     calib_rows = np.flatnonzero(np.isin(role, pp.calibration_roles))
     if by_fam:
         ablations["ece_pooled_map"] = Calibration.fit(pp.calibration, score[calib_rows], correct[calib_rows])
+    if rule == "familiarity_logistic":    # the familiarity score removed: logistic in logit(score) alone
+        ablations["ece_score_only_logistic_map"] = Calibration.fit_familiarity_logistic(
+            score[calib_rows], correct[calib_rows], None)
     if rule == "familiarity_tiers":       # the tiers removed, the verdict's map kept
         ablations["ece_verdict_map"] = calibration.fit_rule("familiarity", pp.calibration, score[calib_rows],
                                                             correct[calib_rows], familiar[calib_rows],
@@ -101,6 +105,11 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
                "fitted_frames": perf.fits["competency"].rows, "choose_roles": list(pp.choose_roles),
                "calibration_roles": list(pp.calibration_roles), "unseen_roles": list(pp.unseen_roles),
                "choose_auroc": {".".join(c): ev.r4(v) for c, v in perf.choose_auroc.items()}}
+    # the choice's margin where it was made: the chosen predictor minus the text's, paired by path
+    choose = np.isin(role, pp.choose_roles)
+    metrics["choose_minus_text"] = ev.paired_difference(correct[choose], perf.fits["competency"].honest[choose],
+                                                        perf.fits["competency_text"].honest[choose], groups[choose],
+                                                        "auroc", pp.bootstrap, seed=seed)
     curves, reliab = [], {}
     for name in EVAL_SETS[:2] + ("holdout_and_test",):
         m = np.isin(role, ("holdout", "test")) if name == "holdout_and_test" else role == name
@@ -108,9 +117,9 @@ def failure_report(correct: np.ndarray, role: np.ndarray, groups: np.ndarray, sc
                                           {k: v[m] for k, v in probabilities.items()})
         for key, cal in ablations.items():
             metrics[name]["competency"][key] = ev.r4(_ece(correct[m], cal(score[m], familiar[m], familiarity[m])))
-        # what the map by familiarity buys over one map (and the tiers over the verdict's), with a
-        # path-bootstrap interval
-        for key in ("pooled_map", "verdict_map"):
+        # what the map by familiarity buys over one map (and the tiers over the verdict's, the
+        # familiarity score over the logistic map of the score alone), with a path-bootstrap interval
+        for key in ("pooled_map", "verdict_map", "score_only_logistic_map"):
             if f"ece_{key}" in ablations:
                 other = ablations[f"ece_{key}"](score[m], familiar[m], familiarity[m])
                 metrics[name][f"competency_minus_{key}_ece"] = {**bootstrap.paired_difference(

@@ -5,13 +5,19 @@ classifier's p(blocked) (the text); the similarity variant adds the memory bank'
 log(1 + similar count), the historical accuracy among the similar experiences (the bank's
 overall accuracy where nothing is similar) and whether anything was similar; the familiarity
 variant adds the familiarity score (stages.encode.novelty: log of the smallest channel p-value,
-≤ 0, higher = more familiar), what the classifier has not seen.
+≤ 0, higher = more familiar), what the classifier has not seen; the deep-KNN variant adds the
+practitioner's familiarity in the classifier's own feature space (stages.encode.familiarity.KNNFamiliarity:
+minus the distance of the frame's normalised penultimate features to the k-th nearest fit frame's,
+in [−2, 0]), where the frames it learned from lie.
 """
 from __future__ import annotations
 
 import numpy as np
 
-FEATURE_SETS = ("topics", "topics_p_blocked", "topics_p_blocked_similarity", "topics_p_blocked_familiarity")
+FEATURE_SETS = ("topics", "topics_p_blocked", "topics_p_blocked_similarity", "topics_p_blocked_familiarity",
+                "topics_p_blocked_knn")
+# a single score appended to topics + p(blocked): the set's name → the feature's name
+SCORE_FEATURES = {"topics_p_blocked_familiarity": "familiarity", "topics_p_blocked_knn": "knn"}
 SIMILARITY_FEATURES = ["log1p_similar_count", "historical_accuracy", "has_similar"]
 
 
@@ -27,13 +33,14 @@ def feature_names(feature_set: str, n_topics: int) -> list[str]:
         names.append("p_blocked")
     if feature_set == "topics_p_blocked_similarity":
         names += SIMILARITY_FEATURES
-    if feature_set == "topics_p_blocked_familiarity":
-        names.append("familiarity")
+    if feature_set in SCORE_FEATURES:
+        names.append(SCORE_FEATURES[feature_set])
     return names
 
 
 def build(feature_set: str, topics: np.ndarray, p_blocked=None, similar_count=None, historical_accuracy=None,
-          prior_accuracy: float | None = None, n_topics: int | None = None, familiarity=None) -> np.ndarray:
+          prior_accuracy: float | None = None, n_topics: int | None = None, familiarity=None,
+          knn=None) -> np.ndarray:
     """The (n, features) matrix of ``feature_set``; ``n_topics`` (if given) must match the topics' width.
 
     ``prior_accuracy`` fills the historical accuracy of frames with no similar experience.
@@ -45,7 +52,7 @@ def build(feature_set: str, topics: np.ndarray, p_blocked=None, similar_count=No
     if not np.isfinite(topics).all():
         raise ValueError("topic vector has NaN or infinite weights")
     cols = [topics]
-    if feature_set in ("topics_p_blocked", "topics_p_blocked_similarity", "topics_p_blocked_familiarity"):
+    if feature_set != "topics" and feature_set in FEATURE_SETS:
         if p_blocked is None:
             raise ValueError(f"feature set {feature_set!r} needs p_blocked")
         p = np.asarray(p_blocked, dtype=np.float64).reshape(-1, 1)
@@ -62,12 +69,14 @@ def build(feature_set: str, topics: np.ndarray, p_blocked=None, similar_count=No
             raise ValueError(f"similar_count / historical_accuracy must be {topics.shape[0]} values, counts ≥ 0")
         has = (count > 0) & np.isfinite(hist)
         cols += [np.log1p(count)[:, None], np.where(has, hist, prior_accuracy)[:, None], has[:, None].astype(float)]
-    elif feature_set == "topics_p_blocked_familiarity":
-        if familiarity is None:
-            raise ValueError("feature set 'topics_p_blocked_familiarity' needs the familiarity score")
-        f = np.asarray(familiarity, dtype=np.float64).reshape(-1, 1)
+    elif feature_set in SCORE_FEATURES:
+        name = SCORE_FEATURES[feature_set]
+        score = {"familiarity": familiarity, "knn": knn}[name]
+        if score is None:
+            raise ValueError(f"feature set {feature_set!r} needs the {name} score")
+        f = np.asarray(score, dtype=np.float64).reshape(-1, 1)
         if f.shape[0] != topics.shape[0] or not np.isfinite(f).all():
-            raise ValueError(f"familiarity must be {topics.shape[0]} finite scores, got {f.shape[0]}")
+            raise ValueError(f"{name} must be {topics.shape[0]} finite scores, got {f.shape[0]}")
         cols.append(f)
     elif feature_set not in FEATURE_SETS:
         raise ValueError(f"feature set must be one of {', '.join(FEATURE_SETS)}, got {feature_set!r}")

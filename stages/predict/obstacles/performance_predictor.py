@@ -1,12 +1,13 @@
 """The performance predictor of predict_obstacles: "will the classifier be right on this frame?" from
-its topics, p(blocked) and (as chosen) its familiarity, with the text's predictor and two ablations
+its topics, p(blocked) and (as chosen) its familiarity score or the deep-KNN familiarity of the
+classifier's features, with the text's predictor and two ablations
 fitted beside it on the same frames.
 
 Roles: every model is fitted on its source's frames (``fit``, or the ``unseen`` pool, cross-fitted by
 path: :mod:`stages.predict.performance`); the source, feature set and kind are chosen by failure AUROC
 on the ``choose`` roles; the calibration map is fitted on the ``calibration`` roles, on honest scores,
-pooled, per familiarity verdict or per familiarity tier as path cross-validation on those roles
-chooses (:mod:`stages.predict.calibration`).
+pooled, per familiarity verdict, per familiarity tier or logistic in the familiarity score, as
+held-out ECE on those roles chooses (:mod:`stages.predict.calibration`).
 """
 from __future__ import annotations
 
@@ -24,7 +25,7 @@ from stages.predict.performance import SOURCES, SourceFit, fit_source
 from stages.params import PerformancePredictorParams
 
 log = logging.getLogger(__name__)
-PERFORMANCE_SETS = ("topics_p_blocked", "topics_p_blocked_familiarity")
+PERFORMANCE_SETS = ("topics_p_blocked", "topics_p_blocked_familiarity", "topics_p_blocked_knn")
 # the rows of the failure-prediction tables: the chosen predictor, the text's (topics + p(blocked)
 # fitted on the classifier's training frames), with the memory bank's answer, and topics alone
 ROW_SETS = {"competency": None, "competency_text": "topics_p_blocked",
@@ -49,7 +50,7 @@ def feature_sets(frames: Frames, prior_accuracy: float) -> dict[str, np.ndarray]
     t = frames.table
     return {f: feat.build(f, frames.topics, t["p_blocked"].to_numpy(np.float64), t["similar_count"].to_numpy(),
                           t["historical_accuracy"].to_numpy(np.float64), prior_accuracy,
-                          familiarity=t["familiarity"].to_numpy(np.float64))
+                          familiarity=t["familiarity"].to_numpy(np.float64), knn=t["knn"].to_numpy(np.float64))
             for f in ("topics", *PERFORMANCE_SETS, "topics_p_blocked_similarity")}
 
 
@@ -63,8 +64,8 @@ class PerformanceFit:
     fits: dict[str, SourceFit]          # by ROW_SETS key
     predictors: dict[str, Predictor]    # by ROW_SETS key, calibrated
     choose_auroc: dict[tuple[str, str, str], float | None]
-    calibration_by: str = "pooled"       # one map, one per familiarity verdict, or one per familiarity tier
-    calibration_cv: dict | None = None   # each rule's path-cross-validated ECE on the calibration roles
+    calibration_by: str = "pooled"       # a calibration.rule_names name
+    calibration_cv: dict | None = None   # each rule's held-out ECE on the calibration roles
 
     def feature_set(self, row: str) -> str:
         return ROW_SETS[row] or self.features
@@ -76,15 +77,15 @@ def fit_performance(x_sets: dict[str, np.ndarray], correct: np.ndarray, fit: np.
                     encoder_version: str | None) -> PerformanceFit:
     """Fit every candidate on its source (``fit`` rows, or the ``pool`` cross-fitted by path ``groups``),
     choose on the honest scores of the ``choose`` rows, calibrate on the ``calib`` rows (pooled, per
-    familiarity verdict ``familiar`` or per tier of it and the score ``familiarity``, as
-    ``pp.calibration_by`` says or path CV on those rows, by ``role``, chooses)."""
+    familiarity verdict ``familiar``, per tier of it and the score ``familiarity`` or logistic in that
+    score, as ``pp.calibration_by`` says or held-out ECE on those rows, by ``role``, chooses)."""
     def source_fit(source: str, feature_set: str, kind: str) -> SourceFit:
         return fit_source(source, make_model(kind, pp.tree, pp.mlp, seed), x_sets[feature_set], correct,
                           fit, pool, groups, pp.folds)
 
     fits = {}
     for src in (SOURCES if pp.source == "auto" else (pp.source,)):
-        for f in (PERFORMANCE_SETS if pp.features == "auto" else (pp.features,)):
+        for f in (pp.feature_candidates if pp.features == "auto" else (pp.features,)):
             for k in (KINDS if pp.model == "auto" else (pp.model,)):
                 try:
                     fits[(src, f, k)] = source_fit(src, f, k)
@@ -108,7 +109,7 @@ def fit_performance(x_sets: dict[str, np.ndarray], correct: np.ndarray, fit: np.
                       else calibration.tier_names(pp.calibration_tiers))
         calib_by, calib_cv = calibration.choose_calibration(pp.calibration, row_fits["competency"].honest[c],
                                                             correct[c], familiar[c], familiarity[c], role[c],
-                                                            groups[c], pp.folds, candidates)
+                                                            groups[c], pp.folds, candidates, pp.calibration_choice)
     # every row calibrated the same way: the rows differ in their features only
     rows = {k: performance_predictor(p_kind, f, ROW_SETS[k] or p_feat, n_topics, correct, calib, pp.calibration,
                                      calib_by, familiar, familiarity, encoder_version)
