@@ -392,3 +392,21 @@ def test_a_calibration_by_familiarity_maps_each_frame_with_its_own_verdict(model
     want = np.where(familiar, model.performance.calibrated(xp), by_fam.unfamiliar(model.performance.proba(xp)[:, 1]))
     assert [a.familiar for a in got] == familiar.tolist() and 0 < familiar.sum() < 40
     np.testing.assert_array_equal([a.expected_accuracy for a in got], want)
+
+
+def test_a_predictor_on_deep_knn_reads_each_frames_score_from_the_evidence(model, train, frames):
+    """The deep-KNN feature set: assess_batch builds the same matrix the stage fitted on, from the
+    evidence's ``knn``, and refuses evidence without it."""
+    knn_set = "topics_p_blocked_knn"
+    rng = np.random.default_rng(5)
+    knn_train = -np.abs(rng.normal(0.02, 0.01, len(train["p"])))
+    xp = feat.build(knn_set, train["topics"], train["p"], n_topics=K, knn=knn_train)
+    m = make_model("hgb", TreeModelParams(max_iter=20), MLPParams(), 0).fit(xp, train["correct"])
+    perf = Predictor("hgb", m, feat.feature_names(knn_set, K), [0, 1], Calibration())
+    with_knn = dataclasses.replace(model, performance=perf, performance_features=knn_set)
+    knn = -np.abs(rng.normal(0.02, 0.01, 40))
+    got = assess_batch(dataclasses.replace(evidence(frames), knn=knn), with_knn)
+    want = perf.calibrated(feat.build(knn_set, frames["topics"], frames["p"], n_topics=K, knn=knn))
+    np.testing.assert_array_equal([a.expected_accuracy for a in got], want)
+    with pytest.raises(ValueError, match="needs the knn score"):
+        assess_batch(evidence(frames), with_knn)
