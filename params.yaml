@@ -265,6 +265,7 @@ encode:
       sparse_floor: 3.0e-3
     familiarity:
       knn_k: 50
+      keep_knn: false          # true: the novelty model keeps the deep-KNN fit (~100 MB) for a predictor on topics_p_blocked_knn
       mahalanobis_components: 0
       max_fit_rows: 6000
       parce_fit_frames: 4000
@@ -420,7 +421,7 @@ predict:
       calibration_tiers: [2, 3, 4]          # the tier counts tried
       calibration_choice: path_cv           # chosen by path-CV ECE (transfer: each role under the map of the others)
       features: auto                        # topics + p(blocked) (the text), or + the familiarity score, or + deep KNN
-      feature_candidates: [topics_p_blocked, topics_p_blocked_familiarity]   # + topics_p_blocked_knn: see the predictors page
+      feature_candidates: [topics_p_blocked, topics_p_blocked_familiarity]   # + topics_p_blocked_knn (and encode keep_knn): see the predictors page
       choose_roles: [shift]                 # source, kind and features are chosen on the validation shift ...
       calibration_roles: [calibrate, shift] # ... and the calibration map fitted here
       bootstrap: 1000                       # paired path-bootstrap resamples of each reported difference

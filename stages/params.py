@@ -813,6 +813,9 @@ class FamiliarityParams:
     """encode.obstacles.familiarity: the practitioner's baselines on the 4096-d penultimate features."""
 
     knn_k: int = spec(50, ge=1, doc="k of the deep-KNN score (Sun et al. 2022)")
+    keep_knn: bool = spec(False, doc="keep the deep-KNN fit (max_fit_rows × 4096 float32, ~100 MB) in the novelty "
+                                     "model, for a performance predictor on predict.obstacles.performance's "
+                                     "topics_p_blocked_knn: the service scores new frames with it")
     mahalanobis_components: int = spec(0, ge=0, doc="PCA components before the Mahalanobis score (0: all "
                                                     "features, Ledoit-Wolf-shrunk tied covariance)")
     max_fit_rows: int = spec(6000, ge=10, doc="train-world rows fitted by the baselines (a seeded sample)")
@@ -998,6 +1001,7 @@ class PerformancePredictorParams:
                                                choices=("topics_p_blocked", "topics_p_blocked_familiarity",
                                                         "topics_p_blocked_knn"),
                                                doc="the feature sets auto chooses among; topics_p_blocked_knn "
+                                                   "(the service needs encode.obstacles.familiarity.keep_knn) "
                                                    "is left out by default: chosen on the validation shift, it "
                                                    "made the service's answers follow the classifier's rounding "
                                                    "(docs/results/predictors_and_analyzer.md)")

@@ -196,7 +196,7 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
         model, sel_table, channel_scores = fit_novelty(x, meta, encoded, params)
         if "cnn_mahalanobis" in model.channels:
             model.models["cnn_mahalanobis"] = fitted["mahalanobis"]   # the online service scores new frames with it
-        model.knn = fitted["knn"]                        # ... and the predictor's deep-KNN feature with this
+        model.knn = fitted["knn"] if params.familiarity.keep_knn else None   # ... and the deep-KNN feature with this
         if "reconstruction" in model.channels:
             # ... and its per-cell errors with this (without its wall-clock log: identical runs, identical bytes)
             autoencoder.training_log = {k: v for k, v in autoencoder.training_log.items() if k != "seconds"}

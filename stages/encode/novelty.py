@@ -241,7 +241,8 @@ class NoveltyModel:
     window_threshold: float = float("-inf")           # ... unfamiliar environment below this
     # the practitioner's deep KNN on the classifier's features (stages.encode.familiarity.KNNFamiliarity,
     # fitted on fit frames by the baselines): not a channel here, a feature the performance predictor may
-    # choose; kept with the familiarity model so the service scores new frames with the same fit
+    # choose; kept with the familiarity model (familiarity.keep_knn) so the service scores new frames
+    # with the same fit
     knn: object | None = None
 
     FORMAT = "caml.novelty_model/1"

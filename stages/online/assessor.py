@@ -108,7 +108,8 @@ class OnlineAssessor:
         self.model = CompetencyModel.load(root / MODEL)
         if "knn" in self.model.performance.feature_names and getattr(self.novelty, "knn", None) is None:
             raise artifacts.ArtifactError(f"{root / NOVELTY}: the performance predictor reads the deep-KNN score, "
-                                          f"but this novelty model keeps no deep-KNN fit (rerun encode_obstacles)")
+                                          f"but this novelty model keeps no deep-KNN fit (set "
+                                          f"encode.obstacles.familiarity.keep_knn: true and rerun dvc repro)")
         bank_path = root / BANK
         meta = artifacts.read_params(bank_path) if bank_path.exists() else None
         if not meta:

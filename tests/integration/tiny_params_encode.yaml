@@ -16,6 +16,7 @@ encode:
       max_docs: 50
     familiarity:
       knn_k: 2
+      keep_knn: true       # the online parity test compares the service's deep-KNN search with the stage's
       max_fit_rows: 50
       parce_fit_frames: 30
       parce_epochs: 1
