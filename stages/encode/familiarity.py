@@ -99,9 +99,9 @@ class KNNFamiliarity(BaseEstimator):
     query groups; at most m of them can be skipped, so k remain and the answer is exact.
 
     The search is written here for the online service's latency: scikit-learn's brute-force search
-    upcasts the float32 rows to float64 chunk by chunk, 23 ms for one query against 6,000 × 4096 rows
-    on one core (``python -m benchmarks.online``), where one float32 matrix product takes 3 ms. That
-    product screens the fitted rows (squared distances ‖z‖² + ‖q‖² − 2 z·q); the ``k + SCREEN_EXTRA``
+    upcasts the float32 rows to float64 chunk by chunk, ~6× this one's time for a lone query against
+    6,000 × 4096 rows on one core (``python -m benchmarks.knn_search``, which also prints the answers'
+    largest difference). A float32 matrix product screens the fitted rows (squared distances ‖z‖² + ‖q‖² − 2 z·q); the ``k + SCREEN_EXTRA``
     nearest are then measured exactly, Σ (z − q)² in float64, and the k-th of those is the answer. A
     row is misplaced only if the product's rounding (~1e-6 on unit rows, typically) moved it past
     SCREEN_EXTRA others; the answer is then computed the same way whatever the BLAS thread count
