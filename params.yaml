@@ -290,6 +290,13 @@ encode:
       colour_bins: [45, 16, 16]    # H, S, V bins the colour-rarity channel counts pixel colours on
       colour_quantile: 0.999
       max_fit_rows: 4000
+      # reference regions (stages/encode/novelty.py): a channel's score in units of its region's calibrate
+      # spread, so a frame is judged against frames that look like it (a snowy frame against snowy ones);
+      # the choose roles pick the count (1 = one pooled reference, the earlier score)
+      reference_regions: [1, 2, 3, 4, 5, 6, 8, 10]
+      region_components: 50
+      min_region_frames: 30
+      choose_folds: 5          # the choice scores each calibrate path against a reference without it
       min_gain: 1.0e-3
       false_alarm: 0.05
       windows: [1, 5, 10, 20]

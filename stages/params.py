@@ -854,6 +854,16 @@ class NoveltyParams:
     colour_quantile: float = spec(0.999, gt=0, lt=1, doc="colour-rarity channel: a frame's score is this "
                                   "quantile of its pixels' colour surprisal")
     max_fit_rows: int = spec(6000, ge=10, doc="fit frames (a seeded sample) fitting each channel's model")
+    reference_regions: tuple[int, ...] = spec((1,), ge=1, doc="candidate numbers of reference regions (k-means "
+                                              "of the fit frames' image statistics): each channel's score is "
+                                              "measured in its region's calibrate median and IQR before its "
+                                              "p-value; 1 = one pooled reference. The choose roles pick one")
+    region_components: int = spec(50, ge=1, doc="PCA components of the image statistics the regions are drawn in")
+    min_region_frames: int = spec(30, ge=2, doc="a region with fewer calibrate frames takes the pooled median "
+                                               "and IQR")
+    choose_folds: int = spec(5, ge=0, doc="the choice's objective is cross-fitted over this many folds of "
+                                          "calibrate paths: each fold's frames are scored against a reference "
+                                          "drawn from the others, never against themselves (0: in-sample)")
     min_gain: float = spec(1.0e-3, ge=0, doc="forward selection stops when no channel adds this much AUROC")
     false_alarm: float = spec(0.05, gt=0, lt=1, doc="share of calibrate frames flagged unfamiliar (the "
                                                     "per-frame threshold) and of calibrate paths that "

@@ -204,7 +204,8 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
         familiarity = model.familiarity(x)
         scores.update({f"channel_{k}": -v for k, v in channel_scores.items()})
         scores["image_stats_probe"] = probe_scores(x, meta, params)
-        ablation = report.ablation_table(model, model.p_values(channel_scores), meta)
+        ablation = report.ablation_table(model, model.p_values(channel_scores, model.region(x)), meta,
+                                         pooled_p=pooled_p_values(model, channel_scores, meta))
         seconds["novelty"] = time.perf_counter() - t0
     scores["familiarity"] = familiarity
     fam_threshold = (model.threshold if model is not None
@@ -254,8 +255,10 @@ def novelty_fit_rows(meta: pd.DataFrame, params: EncodeObstacleParams) -> np.nda
 
 
 def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded, params: EncodeObstacleParams):
-    """Fit the channels on fit frames, take their reference on calibrate, choose channels and rule on the
-    choose roles (calibrate vs each of :func:`familiarity_report.choice_sets`)."""
+    """Fit the channels on fit frames, take their reference on calibrate, choose the reference regions'
+    count, the channels and the rule on the choose roles (calibrate vs each of
+    :func:`familiarity_report.choice_sets`), the objective cross-fitted over folds of calibrate paths
+    (:func:`crossfit_p_values`)."""
     nv = params.novelty
     role = meta["role"].to_numpy()
     sample = novelty_fit_rows(meta, params)
@@ -271,22 +274,88 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
     cal = role == "calibrate"
     if not cal.any():
         raise ValueError("encode: the novelty channels need calibrate frames for their reference; there are none")
-    model.set_reference({k: v[cal] for k, v in channel_scores.items()})
-    p = model.p_values(channel_scores)
     outs = report.choice_sets(meta)
     rules = ("min_p", "fisher") if nv.combine == "auto" else (nv.combine,)
-    if outs:
-        chosen, rule, table = novelty.select_channels(model, {k: v[cal] for k, v in p.items()},
-                                                      [{k: v[m] for k, v in p.items()} for m in outs],
-                                                      candidates, rules, nv.min_gain, nv.select)
-    else:
-        log.warning("encode: no shift or fault_calibrate frames to choose novelty channels on; combining all")
-        chosen, rule, table = candidates, rules[0], []
-    model.channels, model.rule = chosen, rule
+    counts = nv.reference_regions if outs else nv.reference_regions[:1]
+    if not outs:
+        log.warning("encode: no shift or fault_calibrate frames to choose novelty channels on; combining all, "
+                    "with %d reference region(s)", counts[0])
+    best, table = None, []
+    folds = calibrate_folds(meta, nv.choose_folds, params.seed)
+    for n_regions in counts:      # each count's own channel selection; the best objective wins
+        model.fit_regions(x.subset(sample), n_regions, nv.region_components)
+        region = model.region(x)
+        if outs:
+            p_cal, p_out = crossfit_p_values(model, channel_scores, region, folds, outs, nv.min_region_frames)
+            chosen, rule, value, steps = novelty.select_channels(model, p_cal, p_out, candidates, rules,
+                                                                 nv.min_gain, nv.select)
+        else:
+            chosen, rule, value, steps = candidates, rules[0], 0.0, []
+        table += [{"regions": n_regions, **row, "selected": False} for row in steps]
+        table.append({"regions": n_regions, "rule": rule, "channels": "+".join(chosen), "objective": value,
+                      "selected": True})
+        if best is None or value > best[0]:
+            best = (value, n_regions, chosen, rule)
+    _, n_regions, model.channels, model.rule = best
+    model.fit_regions(x.subset(sample), n_regions, nv.region_components)
+    region = model.region(x)
+    model.set_reference({k: v[cal] for k, v in channel_scores.items()}, region[cal], nv.min_region_frames)
+    p = model.p_values(channel_scores, region)
+    log.info("novelty: %d reference region(s) chosen of %s", n_regions, list(counts))
     fam = model.combine(p)
     model.threshold = float(np.quantile(fam[cal], nv.false_alarm))
     model.set_ingest_reference(x.subset(sample), x.subset(np.flatnonzero(cal)), fam[cal])
     return model, table, channel_scores
+
+
+def calibrate_folds(meta: pd.DataFrame, n_folds: int, seed: int) -> np.ndarray:
+    """Each frame's fold (-1 off calibrate): calibrate paths dealt round-robin in a seeded order; one
+    fold of every calibrate frame with ``n_folds`` 0 (the in-sample objective) or too few paths."""
+    role = meta["role"].to_numpy()
+    keys = path_keys(meta)
+    paths = np.unique(keys[role == "calibrate"])
+    fold = np.full(len(meta), -1, np.int64)
+    if n_folds < 2 or len(paths) < n_folds:
+        fold[role == "calibrate"] = 0
+        return fold
+    order = np.random.default_rng(seed).permutation(paths)
+    of = {k: i % n_folds for i, k in enumerate(order)}
+    cal = np.flatnonzero(role == "calibrate")
+    fold[cal] = [of[k] for k in keys[cal]]
+    return fold
+
+
+def crossfit_p_values(model: "novelty.NoveltyModel", channel_scores: dict, region: np.ndarray, fold: np.ndarray,
+                      outs: list[np.ndarray], min_region_frames: int) -> tuple[dict, list[dict]]:
+    """The choice's p-values: each calibrate fold against the reference (regions' medians and IQRs,
+    sorted scores) of the other folds, and each out set under every such reference (stacked, so each
+    reference judges as many out frames as the others). One fold: calibrate against itself. The
+    model is left with the last fold's reference: the caller sets the full one."""
+    n_folds = int(fold.max()) + 1
+    p_cal: list[dict] = []
+    p_out: list[list[dict]] = [[] for _ in outs]
+    for f in range(n_folds):
+        ref = (fold >= 0) & (fold != f) if n_folds > 1 else fold >= 0
+        held = fold == f
+        model.set_reference({k: v[ref] for k, v in channel_scores.items()}, region[ref], min_region_frames)
+        p = model.p_values(channel_scores, region)
+        p_cal.append({k: v[held] for k, v in p.items()})
+        for i, m in enumerate(outs):
+            p_out[i].append({k: v[m] for k, v in p.items()})
+    stack = lambda parts: {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}  # noqa: E731
+    return stack(p_cal), [stack(parts) for parts in p_out]
+
+
+def pooled_p_values(model: "novelty.NoveltyModel", channel_scores: dict, meta: pd.DataFrame) -> dict | None:
+    """The channels' p-values against one pooled calibrate reference (the regions' ablation), or None
+    when the model has one region already."""
+    if model.regions is None:
+        return None
+    cal = meta["role"].to_numpy() == "calibrate"
+    pooled = novelty.NoveltyModel(grid=model.grid, per_cell=model.per_cell, orb_far=model.orb_far,
+                                  colour_far=model.colour_far)
+    pooled.set_reference({k: v[cal] for k, v in channel_scores.items()})
+    return pooled.p_values(channel_scores)
 
 
 def path_keys(meta: pd.DataFrame) -> np.ndarray:

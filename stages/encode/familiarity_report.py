@@ -245,20 +245,23 @@ def stream_threshold(familiarity: np.ndarray, meta: pd.DataFrame, n: int, false_
 
 def ablation_table(model, p: dict[str, np.ndarray], meta: pd.DataFrame,
                    tasks: tuple[str, ...] = ("shift_objects_vs_calibrate", "shift_condition_vs_calibrate",
-                                             "fault_vs_calibrate", "test_vs_holdout", "fault_vs_holdout")
-                   ) -> pd.DataFrame:
+                                             "fault_vs_calibrate", "test_vs_holdout", "fault_vs_holdout"),
+                   pooled_p: dict[str, np.ndarray] | None = None) -> pd.DataFrame:
     """AUROC of the chosen combination, of it without each chosen channel (one removed at a time),
-    and of each candidate channel alone, on the choose tasks (where the choice was made) and the
-    report tasks (after it). ``p``: every frame's p-value per channel (NoveltyModel.p_values)."""
+    of it against one pooled reference instead of its regions (``pooled_p``: those p-values), and of
+    each candidate channel alone, on the choose tasks (where the choice was made) and the report
+    tasks (after it). ``p``: every frame's p-value per channel (NoveltyModel.p_values)."""
     rep, choose = task_masks(meta)
     masks = {**choose, **rep}
-    variants = [("chosen", model.channels)]
+    variants = [("chosen", model.channels, p)]
     if len(model.channels) > 1:
-        variants += [(f"without_{c}", tuple(x for x in model.channels if x != c)) for c in model.channels]
-    variants += [(f"only_{c}", (c,)) for c in p]
+        variants += [(f"without_{c}", tuple(x for x in model.channels if x != c), p) for c in model.channels]
+    if pooled_p is not None:
+        variants += [("without_regions", model.channels, pooled_p)]
+    variants += [(f"only_{c}", (c,), p) for c in p]
     rows = []
-    for name, chans in variants:
-        fam = model.combine(p, chans)
+    for name, chans, pv in variants:
+        fam = model.combine(pv, chans)
         row = {"variant": name, "channels": "+".join(chans), "rule": model.rule}
         for t in tasks:
             if t in masks and masks[t][0].any() and masks[t][1].any():

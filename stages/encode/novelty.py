@@ -31,7 +31,12 @@ word). Each *channel* here measures one kind of novelty as a score, higher = mor
 
 Every channel model is fitted on ``fit`` frames only. Channels are made comparable by their
 empirical upper-tail p-value among ``calibrate`` frames (held-out, in-distribution): p = (1 + #cal
-frames at least as novel) / (1 + #cal). The familiarity is ``log min_c p_c`` (``min_p``: the most
+frames at least as novel) / (1 + #cal). Before it, a score may be put in its *reference region's*
+units (``reference_regions``): k-means of the fit frames' image statistics draws regions, and a
+frame's score becomes (s − median) / IQR of the calibrate frames in its region (a Mondrian-style
+reference, Vovk et al. 2005). A world that is novel everywhere (snow: white ground, flakes on every
+frame) then no longer hides a camera pointed at its ground among its own ordinary frames, which a
+pooled reference ranks as novel as the fault; the regions are unsupervised and name no property. The familiarity is ``log min_c p_c`` (``min_p``: the most
 alarming channel decides) or ``Σ_c log p_c`` (``fisher``); higher = more familiar. Which channels
 and which rule: chosen on the choose roles only (calibrate against the validation-shift world and
 the calibrate fault episodes), by floating forward selection (forward steps, each followed by dropping what became redundant).
@@ -232,7 +237,9 @@ class NoveltyModel:
     rule: str = "min_p"
     threshold: float = float("-inf")                  # familiar iff familiarity ≥ threshold
     models: dict = field(default_factory=dict)
-    reference: dict = field(default_factory=dict)     # channel -> sorted calibrate scores
+    reference: dict = field(default_factory=dict)     # channel -> sorted calibrate scores (standardised by region)
+    regions: object | None = None                     # PCA + k-means of the fit frames' image statistics (None: one)
+    region_scale: dict = field(default_factory=dict)  # channel -> (median, IQR) per region, of calibrate's scores
     encoder_version: str = ""                         # the experience encoder whose words and topics it reads
     familiarity_reference: np.ndarray = field(default_factory=lambda: np.zeros(0))  # sorted calibrate familiarity
     ingest_reference: np.ndarray = field(default_factory=lambda: np.zeros(0))       # sorted calibrate NN distances
@@ -327,12 +334,68 @@ class NoveltyModel:
                 out[name] = self.models[name].score(x.colour_hist)
         return out
 
-    def set_reference(self, scores: dict[str, np.ndarray]) -> None:
-        """The calibrate frames' scores per channel: what a p-value is counted against."""
+    # -- reference regions ---------------------------------------------------------------------
+    def fit_regions(self, x: NoveltyInputs, n_regions: int, components: int) -> "NoveltyModel":
+        """Draw ``n_regions`` regions of the image statistics with k-means on their leading PCA
+        components, fitted on ``x`` (fit frames only); one region (``None``) is the pooled reference."""
+        from sklearn.cluster import KMeans
+        from sklearn.decomposition import PCA
+        from sklearn.pipeline import make_pipeline
+
+        if n_regions > len(x):
+            raise ValueError(f"novelty: {n_regions} reference regions need at least as many fit frames, got {len(x)}")
+        self.regions = None if n_regions == 1 else make_pipeline(
+            PCA(min(components, len(x) - 1, x.image_stats.shape[1]), random_state=self.seed),
+            KMeans(n_regions, n_init=4, random_state=self.seed)).fit(np.asarray(x.image_stats, np.float64))
+        self.region_scale = {}
+        return self
+
+    @property
+    def n_regions(self) -> int:
+        return 1 if self.regions is None else int(self.regions[-1].n_clusters)
+
+    def region(self, x: NoveltyInputs) -> np.ndarray:
+        """Each row's reference region (all 0 with one region)."""
+        if self.regions is None:
+            return np.zeros(len(x), np.int64)
+        return self.regions.predict(np.asarray(x.image_stats, np.float64)).astype(np.int64)
+
+    def standardise(self, scores: dict[str, np.ndarray], region: np.ndarray) -> dict[str, np.ndarray]:
+        """Each score in its region's calibrate units, (s − median) / IQR; unchanged with one region."""
+        if not self.region_scale:
+            return {k: np.asarray(v, np.float64) for k, v in scores.items()}
+        out = {}
+        for name, s in scores.items():
+            med, iqr = self.region_scale[name]
+            out[name] = (np.asarray(s, np.float64) - med[region]) / iqr[region]
+        return out
+
+    def set_reference(self, scores: dict[str, np.ndarray], region: np.ndarray | None = None,
+                      min_region_frames: int = 30) -> None:
+        """The calibrate frames' scores per channel (``region``: their regions): each region's median
+        and IQR (the pooled ones where a region holds fewer than ``min_region_frames`` frames or no
+        spread), then the standardised scores a p-value is counted against."""
+        self.region_scale = {}
+        if self.regions is not None:
+            region = np.zeros(len(next(iter(scores.values()))), np.int64) if region is None else np.asarray(region)
+            for name, s in scores.items():
+                s = np.asarray(s, np.float64)
+                pooled = _median_iqr(s, 1.0)
+                med, iqr = np.full(self.n_regions, pooled[0]), np.full(self.n_regions, pooled[1])
+                for r in range(self.n_regions):
+                    if (region == r).sum() >= min_region_frames:
+                        med[r], iqr[r] = _median_iqr(s[region == r], pooled[1])
+                self.region_scale[name] = (med, iqr)
+            scores = self.standardise(scores, region)
         self.reference = {k: np.sort(np.asarray(v, np.float64)) for k, v in scores.items()}
 
-    def p_values(self, scores: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-        """Upper-tail empirical p-value of each score among the calibrate frames', (1 + #≥) / (1 + n)."""
+    def p_values(self, scores: dict[str, np.ndarray], region: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Upper-tail empirical p-value of each score among the calibrate frames', (1 + #≥) / (1 + n),
+        both in their regions' units (``region``: the rows' regions, :meth:`region`)."""
+        if self.regions is not None:
+            if region is None:
+                raise ValueError("NoveltyModel.p_values: this model has reference regions; pass the rows' regions")
+            scores = self.standardise(scores, region)
         out = {}
         for name, s in scores.items():
             ref = self.reference[name]
@@ -356,7 +419,7 @@ class NoveltyModel:
         the frame's familiarity is then at least the calibrate familiarity's p-quantile. A frame as close
         to a user's experience as held-out frames are to the training frames is as familiar as they are.
         """
-        fam = self.combine(self.p_values(self.channel_scores(x, self.channels)))
+        fam = self.combine(self.p_values(self.channel_scores(x, self.channels), self.region(x)))
         if ingested is None or len(ingested) == 0 or self.ingest_reference.size == 0:
             return fam
         d = nearest_distance(self.embed(x), ingested)
@@ -393,6 +456,12 @@ class NoveltyModel:
         self.familiarity_reference = np.sort(np.asarray(fam_calibrate, np.float64))
 
 
+def _median_iqr(s: np.ndarray, fallback_iqr: float) -> tuple[float, float]:
+    """Median and interquartile range of ``s``; ``fallback_iqr`` where the IQR is 0 (ties)."""
+    q1, med, q3 = np.quantile(s, [0.25, 0.5, 0.75])
+    return float(med), float(q3 - q1) if q3 - q1 > 1e-12 else float(fallback_iqr)
+
+
 def nearest_distance(query: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Euclidean distance of each query row to its nearest row of ``points``."""
     from sklearn.neighbors import NearestNeighbors
@@ -402,14 +471,16 @@ def nearest_distance(query: np.ndarray, points: np.ndarray) -> np.ndarray:
 
 
 def select_channels(model: NoveltyModel, p_cal: dict, p_out: list[dict], candidates: tuple[str, ...],
-                    rules: tuple[str, ...], min_gain: float, select: bool) -> tuple[tuple[str, ...], str, list[dict]]:
+                    rules: tuple[str, ...], min_gain: float, select: bool
+                    ) -> tuple[tuple[str, ...], str, float, list[dict]]:
     """Floating forward selection of channels (and the rule) on the choose roles: add the channel that
     helps most; after each addition, drop any earlier one whose removal helps; stop when no step
     gains ``min_gain``.
 
     ``p_cal``: p-values of the calibrate frames per channel; ``p_out``: one dict per out-of-distribution
     choose set (the shift world, the calibrate fault episodes). The objective is the mean AUROC of
-    calibrate against each set. Returns the channels, the rule and the table of every step tried.
+    calibrate against each set. Returns the channels, the rule, their objective and the table of
+    every step tried.
     """
     def objective(chs, rule):
         fam_in = model.combine(p_cal, chs, rule)
@@ -463,7 +534,7 @@ def select_channels(model: NoveltyModel, p_cal: dict, p_out: list[dict], candida
         if current > best[0]:
             best = (current, chosen, rule)
     log.info("novelty channels: %s (%s), choose-role AUROC %.4f", "+".join(best[1]), best[2], best[0])
-    return best[1], best[2], table
+    return best[1], best[2], best[0], table
 
 
 def far_distances(orb_dist: list[np.ndarray], colour_dist: list[np.ndarray], quantile: float) -> tuple[float, float]:

@@ -181,6 +181,8 @@ def familiarity_metrics(fam, role: np.ndarray, params: EncodeObstacleParams, win
         "familiarity": {task: _detection_metrics(scores) for task, scores in fam.detection.items() if task != "choose"},
         "familiarity_choose": {task: _detection_metrics(scores) for task, scores in fam.detection["choose"].items()},
         "familiarity_model": {"channels": list(fam.novelty.channels), "rule": fam.novelty.rule,
+                              "reference_regions": fam.novelty.n_regions,
+                              "regions_objective": _regions_objective(fam.selection_table),
                               "threshold": r4(fam.novelty.threshold),
                               "chosen_on": ["calibrate", "shift", "fault_calibrate"],
                               "unfamiliar_share": {r: r4(1 - f["familiar"].to_numpy()[role == r].mean())
@@ -189,6 +191,11 @@ def familiarity_metrics(fam, role: np.ndarray, params: EncodeObstacleParams, win
         "familiarity_window": _round_tree(windows),
         "fault_headline": fam.headline,
     }
+
+
+def _regions_objective(table: list[dict]) -> dict:
+    """The choose-role objective of each candidate count of reference regions' selected channels."""
+    return {str(row["regions"]): r4(row["objective"]) for row in table if row.get("selected")}
 
 
 def _detection_metrics(scores: dict) -> dict:

@@ -88,6 +88,11 @@ def test_ablation_removes_exactly_one_chosen_channel_at_a_time():
     assert list(t.index) == ["chosen", "without_a", "without_b", "only_a", "only_b", "only_c"]
     assert t.loc["without_a", "channels"] == "b" and t.loc["without_b", "channels"] == "a"
     assert t.loc["chosen", "test_vs_holdout"] == 1.0 and t.loc["without_a", "test_vs_holdout"] == 0.5
+    # the regions' ablation: the same channels, read from the pooled reference's p-values alone
+    pooled = {**p, "a": np.full(n, 0.5)}
+    t = report.ablation_table(m, p, meta, pooled_p=pooled).set_index("variant")
+    assert list(t.index)[:4] == ["chosen", "without_a", "without_b", "without_regions"]
+    assert t.loc["without_regions", "channels"] == "a+b" and t.loc["without_regions", "test_vs_holdout"] == 0.5
 
 
 def test_paired_against_baselines_resamples_paths_of_the_report_tasks():

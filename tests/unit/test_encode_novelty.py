@@ -45,6 +45,47 @@ def test_p_values_count_the_calibrate_frames_at_least_as_novel():
     np.testing.assert_allclose(m.combine(both, ("a", "b"), "fisher"), np.log([0.1, 0.09]))
 
 
+def _two_worlds(rng, n):
+    """Inputs whose image statistics fall in two far-apart groups (the second: a world whose ordinary
+    frames all score high on a channel), and that channel's scores."""
+    stats = np.r_[rng.normal(0, 1, (n, 1179)), rng.normal(8, 1, (n, 1179))].astype(np.float32)
+    x = novelty.NoveltyInputs(stats, np.zeros((2 * n, 7)), np.zeros((2 * n, 2)), np.zeros(2 * n), np.zeros(2 * n))
+    return x, np.r_[rng.normal(0, 1, n), rng.normal(10, 1, n)]
+
+
+def test_reference_regions_judge_a_score_against_frames_that_look_like_it():
+    rng = np.random.default_rng(11)
+    fit, _ = _two_worlds(rng, 200)
+    cal, s_cal = _two_worlds(rng, 100)
+    m = novelty.NoveltyModel(grid=(3, 3), per_cell=131, orb_far=1, colour_far=1, seed=0)
+    m.fit_regions(fit, 2, 5)
+    region = m.region(cal)
+    assert m.n_regions == 2 and len(set(region[:100])) == 1 and set(region[:100]).isdisjoint(region[100:])
+    m.set_reference({"a": s_cal}, region, min_region_frames=30)
+    med, iqr = m.region_scale["a"]
+    lo = region[0]
+    assert abs(med[lo] - np.median(s_cal[:100])) < 1e-12
+    np.testing.assert_allclose(iqr[lo], np.subtract(*np.quantile(s_cal[:100], [0.75, 0.25])))
+    # a frame of the quiet world at 6: rare there (the frames like it score ~0), though the loud world
+    # makes it ordinary against the pooled reference; a loud-world frame at 10 is ordinary in its region
+    probe, _ = _two_worlds(rng, 1)
+    p = m.p_values({"a": np.array([6.0, 10.0])}, m.region(probe))["a"]
+    pooled = novelty.NoveltyModel(grid=(3, 3), per_cell=131, orb_far=1, colour_far=1)
+    pooled.set_reference({"a": s_cal})
+    p_pooled = pooled.p_values({"a": np.array([6.0, 10.0])})["a"]
+    assert p[0] == 1 / 201 and p_pooled[0] > 0.4 and p[1] > 0.3
+    with pytest.raises(ValueError, match="pass the rows' regions"):
+        m.p_values({"a": s_cal})
+    # a region with too few calibrate frames takes the pooled median and IQR
+    m.set_reference({"a": s_cal}, region, min_region_frames=101)
+    np.testing.assert_allclose(m.region_scale["a"][0], np.median(s_cal))
+    # one region is the pooled reference exactly
+    one = novelty.NoveltyModel(grid=(3, 3), per_cell=131, orb_far=1, colour_far=1).fit_regions(fit, 1, 5)
+    one.set_reference({"a": s_cal}, one.region(cal))
+    assert one.regions is None and not one.region_scale
+    np.testing.assert_array_equal(one.p_values({"a": s_cal}, one.region(cal))["a"], pooled.p_values({"a": s_cal})["a"])
+
+
 def _colours(n, rng, shift):
     """Pixel counts over 40 colour bins: in-distribution frames use the first 30, shifted ones the rest too."""
     p = np.r_[np.ones(30), np.full(10, shift)]
@@ -65,7 +106,8 @@ def _table(rng):
     xs, meta = [], []
     for role, n, shift in parts:
         xs.append(_inputs(n, rng, shift))
-        meta.append(pd.DataFrame({"role": role, "fault": role.startswith("fault")}, index=range(n)))
+        meta.append(pd.DataFrame({"role": role, "fault": role.startswith("fault"), "world": role,
+                                  "path": np.arange(n) // 4}, index=range(n)))     # paths of 4 frames
     x = novelty.NoveltyInputs(*(np.concatenate([getattr(p, f) for p in xs]) for f in
                                 ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")), None,
                               sparse.csr_matrix(np.concatenate([p.colour_hist for p in xs])))
@@ -75,7 +117,9 @@ def _table(rng):
 def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
     rng = np.random.default_rng(0)
     x, meta = _table(rng)
-    params = EncodeObstacleParams(novelty=NoveltyParams(image_stats_components=5, max_fit_rows=300))
+    # two candidate region counts: the leak check below covers the regions' fit and their reference too
+    params = EncodeObstacleParams(novelty=NoveltyParams(image_stats_components=5, max_fit_rows=300,
+                                                        reference_regions=(1, 3), min_region_frames=10))
     enc = SimpleNamespace(far=(1.0, 1.0))
     model, table, _ = fit_novelty(x, meta, enc, params)
     assert model.channels and table
@@ -96,6 +140,10 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
                                                                       x.colour_hist.toarray())))
     again, table2, _ = fit_novelty(poisoned, meta, enc, params)
     assert again.channels == model.channels and again.rule == model.rule and again.threshold == model.threshold
+    assert again.n_regions == model.n_regions
+    for k in model.region_scale:
+        np.testing.assert_array_equal(np.asarray(again.region_scale[k]), np.asarray(model.region_scale[k]))
+    assert {row["regions"] for row in table} == {1, 3}
     for k in model.reference:
         np.testing.assert_array_equal(again.reference[k], model.reference[k])
     assert pd.DataFrame(table2).equals(pd.DataFrame(table))
@@ -261,7 +309,8 @@ def test_select_channels_drops_an_early_pick_that_later_ones_make_redundant():
         return {k: rng.random(n) * v for k, v in scale.items()}
     out = [shifted({"a": moderate, "b": strong, "c": 1.0}), shifted({"a": moderate, "b": 1.0, "c": strong})]
     m = novelty.NoveltyModel(grid=(1, 1), per_cell=131, orb_far=1, colour_far=1)
-    chosen, rule, table = novelty.select_channels(m, cal, out, ("a", "b", "c"), ("min_p",), 1e-4, True)
+    chosen, rule, value, table = novelty.select_channels(m, cal, out, ("a", "b", "c"), ("min_p",), 1e-4, True)
+    assert value == max(row["objective"] for row in table if row["channels"] == "+".join(chosen))
     tried = [row["channels"] for row in table]
     assert tried[:3] == ["a", "b", "c"] and "a+b+c" in tried        # a first, then all three
     assert set(chosen) == {"b", "c"}
@@ -299,3 +348,42 @@ def test_novelty_fit_rows_are_a_seeded_sample_of_fit_frames_in_frame_order():
     np.testing.assert_array_equal(rows, experience.novelty_fit_rows(meta, params))
     other = experience.novelty_fit_rows(meta, dataclasses_replace(params, seed=params.seed + 1))
     assert not np.array_equal(rows, other)
+
+
+def test_calibrate_folds_keep_each_path_whole_and_leave_other_roles_out():
+    from stages.encode.experience import calibrate_folds
+
+    _, meta = _table(np.random.default_rng(12))
+    fold = calibrate_folds(meta, 5, seed=0)
+    cal = meta["role"].to_numpy() == "calibrate"
+    assert (fold[~cal] == -1).all() and set(fold[cal]) == set(range(5))
+    per_path = pd.Series(fold[cal]).groupby(meta["path"].to_numpy()[cal]).nunique()
+    assert (per_path == 1).all()                                   # a path never straddles two folds
+    np.testing.assert_array_equal(fold, calibrate_folds(meta, 5, seed=0))
+    assert set(calibrate_folds(meta, 0, seed=0)[cal]) == {0}        # 0 folds: the in-sample objective
+
+
+def test_crossfit_p_values_never_count_a_frame_in_its_own_reference():
+    from stages.encode.experience import calibrate_folds, crossfit_p_values
+
+    rng = np.random.default_rng(13)
+    _, meta = _table(rng)
+    fold = calibrate_folds(meta, 4, seed=1)
+    scores = {"a": rng.random(len(meta))}
+    out = [meta["role"].to_numpy() == "shift"]
+    m = novelty.NoveltyModel(grid=(1, 1), per_cell=131, orb_far=1, colour_far=1)
+    p_cal, p_out = crossfit_p_values(m, scores, np.zeros(len(meta), np.int64), fold, out, 30)
+    expected, expected_out = [], []
+    for f in range(4):
+        other = novelty.NoveltyModel(grid=(1, 1), per_cell=131, orb_far=1, colour_far=1)
+        other.set_reference({"a": scores["a"][(fold >= 0) & (fold != f)]})
+        expected.append(other.p_values({"a": scores["a"][fold == f]})["a"])
+        expected_out.append(other.p_values({"a": scores["a"][out[0]]})["a"])
+    np.testing.assert_array_equal(p_cal["a"], np.concatenate(expected))
+    np.testing.assert_array_equal(p_out[0]["a"], np.concatenate(expected_out))
+    # the most novel calibrate frame lies beyond every frame of the other folds: the floor of their reference
+    top = np.argmax(np.where(fold >= 0, scores["a"], -1))
+    rank = np.flatnonzero(fold == fold[top]).tolist().index(top)
+    offset = sum((fold == f).sum() for f in range(fold[top]))
+    n_ref = ((fold >= 0) & (fold != fold[top])).sum()
+    assert p_cal["a"][offset + rank] == 1 / (1 + n_ref)
