@@ -492,6 +492,16 @@ def familiarity_properties(src: Sources) -> str:
     return md(["test-world property", "familiarity", "image-statistics probe", "best other baseline"], rows)
 
 
+@table("familiarity_regions")
+def familiarity_regions(src: Sources) -> str:
+    fm = src.metrics("encode_obstacles")["familiarity_model"]
+    objective = fm.get("regions_objective", {})
+    rows = [[k + (" (one pooled reference)" if k == "1" else ""), f3(v),
+             "**chosen**" if int(k) == fm.get("reference_regions", 1) else ""]
+            for k, v in sorted(objective.items(), key=lambda kv: int(kv[0]))]
+    return md(["reference regions", "choose objective (cross-fitted, its channels)", ""], rows)
+
+
 @table("familiarity_window")
 def familiarity_window(src: Sources) -> str:
     win = src.metrics("encode_obstacles")["familiarity_window"]

@@ -130,6 +130,15 @@ class FamiliarityResult:
     scores: dict = field(default_factory=dict)        # every score compared, higher = more familiar
     ablation: pd.DataFrame = field(default_factory=pd.DataFrame)   # report.ablation_table
     paired: dict = field(default_factory=dict)        # report.paired_against_baselines
+    # the calibrate frames' familiarity cross-fitted (fit_novelty), in frame order: what thresholds read
+    calibrate_familiarity: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def threshold_familiarity(self, role: np.ndarray) -> np.ndarray:
+        """Every frame's familiarity, calibrate frames' cross-fitted: what a calibrate-set threshold reads."""
+        fam = self.frame["familiarity"].to_numpy().copy()
+        if self.calibrate_familiarity.size:
+            fam[role == "calibrate"] = self.calibrate_familiarity
+        return fam
 
 
 def bank_similarity(layout: np.ndarray, groups: np.ndarray, correct: np.ndarray, fit: np.ndarray, cal: np.ndarray,
@@ -179,7 +188,7 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
                                              fit, path_keys(meta), head, params, seconds)
     scores = {"similar_count": fam.similar_count.astype(float), "neg_min_kl": -fam.min_kl,
               "neg_kth_kl": -fam.kth_kl, **base}
-    model, sel_table, ablation = None, [], pd.DataFrame()
+    model, sel_table, ablation, calibrate_familiarity = None, [], pd.DataFrame(), np.zeros(0)
     familiarity = scores["neg_kth_kl"]
     grid = (params.novelty.grid_rows, params.novelty.grid_cols)
     autoencoder = reconstruction = None
@@ -193,7 +202,7 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
                                  layout, encoded.far, fam.kth_kl, -base["mahalanobis"], reconstruction,
                                  tuple(params.novelty.colour_bins) if "colour_rarity" in params.novelty.channels
                                  else None)
-        model, sel_table, channel_scores = fit_novelty(x, meta, encoded, params)
+        model, sel_table, channel_scores, calibrate_familiarity = fit_novelty(x, meta, encoded, params)
         if "cnn_mahalanobis" in model.channels:
             model.models["cnn_mahalanobis"] = fitted["mahalanobis"]   # the online service scores new frames with it
         model.knn = fitted["knn"] if params.familiarity.keep_knn else None   # ... and the deep-KNN feature with this
@@ -233,7 +242,7 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
     seconds["paired_bootstrap"] = time.perf_counter() - t0
     return FamiliarityResult(frame, threshold, table, detection, fault_headline(meta, fam.similar_count),
                              historical_auroc(fam.historical_accuracy, correct, role), seconds, model, sel_table,
-                             scores, ablation, paired)
+                             scores, ablation, paired, calibrate_familiarity)
 
 
 def probe_scores(x: "novelty.NoveltyInputs", meta: pd.DataFrame, params: EncodeObstacleParams) -> np.ndarray:
@@ -299,13 +308,16 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
     _, n_regions, model.channels, model.rule = best
     model.fit_regions(x.subset(sample), n_regions, nv.region_components)
     region = model.region(x)
+    # every threshold judged on calibrate reads its frames as new frames are read: each fold against
+    # the others' reference (against the full one, calibrate frames look more familiar than new ones)
+    p_cf, _ = crossfit_p_values(model, {c: channel_scores[c] for c in model.channels}, region, folds, [],
+                                nv.min_region_frames)
+    fam_cal = model.combine(p_cf)
     model.set_reference({k: v[cal] for k, v in channel_scores.items()}, region[cal], nv.min_region_frames)
-    p = model.p_values(channel_scores, region)
     log.info("novelty: %d reference region(s) chosen of %s", n_regions, list(counts))
-    fam = model.combine(p)
-    model.threshold = float(np.quantile(fam[cal], nv.false_alarm))
-    model.set_ingest_reference(x.subset(sample), x.subset(np.flatnonzero(cal)), fam[cal])
-    return model, table, channel_scores
+    model.threshold = float(np.quantile(fam_cal, nv.false_alarm))
+    model.set_ingest_reference(x.subset(sample), x.subset(np.flatnonzero(cal)), fam_cal)
+    return model, table, channel_scores, fam_cal
 
 
 def calibrate_folds(meta: pd.DataFrame, n_folds: int, seed: int) -> np.ndarray:
@@ -329,21 +341,23 @@ def crossfit_p_values(model: "novelty.NoveltyModel", channel_scores: dict, regio
                       outs: list[np.ndarray], min_region_frames: int) -> tuple[dict, list[dict]]:
     """The choice's p-values: each calibrate fold against the reference (regions' medians and IQRs,
     sorted scores) of the other folds, and each out set under every such reference (stacked, so each
-    reference judges as many out frames as the others). One fold: calibrate against itself. The
-    model is left with the last fold's reference: the caller sets the full one."""
+    reference judges as many out frames as the others); the calibrate p-values in frame order. One
+    fold: calibrate against itself. The model is left with the last fold's reference: the caller
+    sets the full one."""
     n_folds = int(fold.max()) + 1
-    p_cal: list[dict] = []
+    p_cal = {k: np.zeros(len(fold)) for k in channel_scores}
     p_out: list[list[dict]] = [[] for _ in outs]
     for f in range(n_folds):
         ref = (fold >= 0) & (fold != f) if n_folds > 1 else fold >= 0
         held = fold == f
         model.set_reference({k: v[ref] for k, v in channel_scores.items()}, region[ref], min_region_frames)
         p = model.p_values(channel_scores, region)
-        p_cal.append({k: v[held] for k, v in p.items()})
+        for k in p_cal:
+            p_cal[k][held] = p[k][held]
         for i, m in enumerate(outs):
             p_out[i].append({k: v[m] for k, v in p.items()})
     stack = lambda parts: {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}  # noqa: E731
-    return stack(p_cal), [stack(parts) for parts in p_out]
+    return {k: v[fold >= 0] for k, v in p_cal.items()}, [stack(parts) for parts in p_out]
 
 
 def pooled_p_values(model: "novelty.NoveltyModel", channel_scores: dict, meta: pd.DataFrame) -> dict | None:

@@ -123,7 +123,7 @@ def main() -> None:
     expr, lift, names = experience.interpret(topics, meta, labels, params)
     artifacts.write({c: lift[c].to_numpy() for c in lift.columns}, TOPIC_LABELS, LIFT_SCHEMA, to_dict(params))
     recovery = experience.property_recovery(layout, meta["property"].to_numpy(), role, params.seed, encoder.blocks)
-    familiarity = fam.frame["familiarity"].to_numpy()
+    familiarity = fam.threshold_familiarity(role)     # calibrate frames cross-fitted: their paths set thresholds
     nv = params.novelty
     aggregate, aggregate_table = ((nv.window_aggregate, {}) if nv.window_aggregate != "auto"
                                   else report.choose_window_aggregate(familiarity, meta, nv.online_window))

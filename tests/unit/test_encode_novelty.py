@@ -121,14 +121,17 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
     params = EncodeObstacleParams(novelty=NoveltyParams(image_stats_components=5, max_fit_rows=300,
                                                         reference_regions=(1, 3), min_region_frames=10))
     enc = SimpleNamespace(far=(1.0, 1.0))
-    model, table, _ = fit_novelty(x, meta, enc, params)
+    model, table, _, fam_cal = fit_novelty(x, meta, enc, params)
     assert model.channels and table
     assert "colour_rarity" in model.models       # the new channel is fitted, and the leak check below covers it
     fam = model.familiarity(x)
     role = meta["role"].to_numpy()
     assert fam[role == "fault_holdout"].mean() < fam[role == "holdout"].mean()
-    # calibrate sets the threshold: 5 % of its frames fall below it
-    assert np.mean(fam[role == "calibrate"] < model.threshold) <= 0.05 + 1e-9
+    # calibrate sets the threshold: 5 % of its frames, each fold scored against the others' reference,
+    # fall below it; against the full reference (which holds them) they look at least as familiar
+    assert len(fam_cal) == (role == "calibrate").sum()
+    assert np.mean(fam_cal < model.threshold) <= 0.05 + 1e-9
+    assert np.mean(fam[role == "calibrate"]) >= np.mean(fam_cal)
 
     # the discipline: rows of a report role are never read by a fit or a choice. Change every
     # report row beyond recognition; the fitted model must not move.
@@ -138,9 +141,10 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
                                        for f in ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")),
                                      None, sparse.csr_matrix(np.where(report[:, None], x.colour_hist.toarray()[::-1] * 3,
                                                                       x.colour_hist.toarray())))
-    again, table2, _ = fit_novelty(poisoned, meta, enc, params)
+    again, table2, _, fam_cal2 = fit_novelty(poisoned, meta, enc, params)
     assert again.channels == model.channels and again.rule == model.rule and again.threshold == model.threshold
     assert again.n_regions == model.n_regions
+    np.testing.assert_array_equal(fam_cal2, fam_cal)
     for k in model.region_scale:
         np.testing.assert_array_equal(np.asarray(again.region_scale[k]), np.asarray(model.region_scale[k]))
     assert {row["regions"] for row in table} == {1, 3}
@@ -167,7 +171,7 @@ def test_novelty_model_round_trips_and_refuses_a_foreign_file(tmp_path):
 
     rng = np.random.default_rng(2)
     x, meta = _table(rng)
-    model, _, _ = fit_novelty(x, meta, SimpleNamespace(far=(1.0, 1.0)),
+    model, _, _, _ = fit_novelty(x, meta, SimpleNamespace(far=(1.0, 1.0)),
                               EncodeObstacleParams(novelty=NoveltyParams(image_stats_components=5)))
     model.save(tmp_path / "n.joblib")
     again = novelty.NoveltyModel.load(tmp_path / "n.joblib")
@@ -183,7 +187,7 @@ def test_ingested_experiences_make_a_frame_near_them_familiar():
     rng = np.random.default_rng(4)
     x, meta = _table(rng)
     params = EncodeObstacleParams(novelty=NoveltyParams(image_stats_components=5, max_fit_rows=300))
-    model, _, _ = fit_novelty(x, meta, SimpleNamespace(far=(1.0, 1.0)), params)
+    model, _, _, _ = fit_novelty(x, meta, SimpleNamespace(far=(1.0, 1.0)), params)
     role = meta["role"].to_numpy()
     shifted = np.flatnonzero(role == "fault_holdout")              # a world the model calls unfamiliar
     seen, other = shifted[:20], shifted[20:]
@@ -379,11 +383,12 @@ def test_crossfit_p_values_never_count_a_frame_in_its_own_reference():
         other.set_reference({"a": scores["a"][(fold >= 0) & (fold != f)]})
         expected.append(other.p_values({"a": scores["a"][fold == f]})["a"])
         expected_out.append(other.p_values({"a": scores["a"][out[0]]})["a"])
-    np.testing.assert_array_equal(p_cal["a"], np.concatenate(expected))
+    in_frame_order = np.zeros(len(meta))
+    for f in range(4):
+        in_frame_order[fold == f] = expected[f]
+    np.testing.assert_array_equal(p_cal["a"], in_frame_order[fold >= 0])
     np.testing.assert_array_equal(p_out[0]["a"], np.concatenate(expected_out))
     # the most novel calibrate frame lies beyond every frame of the other folds: the floor of their reference
     top = np.argmax(np.where(fold >= 0, scores["a"], -1))
-    rank = np.flatnonzero(fold == fold[top]).tolist().index(top)
-    offset = sum((fold == f).sum() for f in range(fold[top]))
     n_ref = ((fold >= 0) & (fold != fold[top])).sum()
-    assert p_cal["a"][offset + rank] == 1 / (1 + n_ref)
+    assert p_cal["a"][np.flatnonzero(fold >= 0).tolist().index(top)] == 1 / (1 + n_ref)
