@@ -659,6 +659,7 @@ def online_throughput(src: Sources) -> str:
 FAMILIARITY_TARGETS = (("test world vs holdout, per frame", ("familiarity", "test_vs_holdout"), 0.90),
                        ("train-world faults vs holdout, per frame", ("familiarity", "fault_vs_holdout"), 0.99),
                        ("test world vs holdout, first 10 frames (chosen aggregate)", ("familiarity_window", "n10"), 0.99))
+FAULT_MODE_TARGET = 0.95                    # issue 20: every fault mode, per frame
 
 
 @table("familiarity_targets")
@@ -669,6 +670,12 @@ def familiarity_targets(src: Sources) -> str:
         v = e[section][key]["familiarity"]["auroc"] if section == "familiarity" else e[section][key][
             "test_vs_holdout"]["auroc"]
         rows.append([label, f3(v), f"≥ {target:.2f}", "met" if v >= target else "missed"])
+    modes = {k[len("fault_"):-len("_vs_holdout")]: d["familiarity"]["auroc"] for k, d in e["familiarity"].items()
+             if re.fullmatch(r"fault_[a-z]+_vs_holdout", k)}
+    if modes:
+        worst = min(modes, key=modes.get)
+        rows.append([f"each fault mode vs holdout, per frame (the worst: {worst})", f3(modes[worst]),
+                     f"≥ {FAULT_MODE_TARGET:.2f}", "met" if modes[worst] >= FAULT_MODE_TARGET else "missed"])
     return md(["AUROC", "measured", "target", ""], rows)
 
 

@@ -213,8 +213,7 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
         familiarity = model.familiarity(x)
         scores.update({f"channel_{k}": -v for k, v in channel_scores.items()})
         scores["image_stats_probe"] = probe_scores(x, meta, params)
-        ablation = report.ablation_table(model, model.p_values(channel_scores, model.region(x)), meta,
-                                         pooled_p=pooled_p_values(model, channel_scores, meta))
+        ablation = novelty_ablation(model, channel_scores, x, meta)
         seconds["novelty"] = time.perf_counter() - t0
     scores["familiarity"] = familiarity
     fam_threshold = (model.threshold if model is not None
@@ -358,6 +357,13 @@ def crossfit_p_values(model: "novelty.NoveltyModel", channel_scores: dict, regio
             p_out[i].append({k: v[m] for k, v in p.items()})
     stack = lambda parts: {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}  # noqa: E731
     return {k: v[fold >= 0] for k, v in p_cal.items()}, [stack(parts) for parts in p_out]
+
+
+def novelty_ablation(model: "novelty.NoveltyModel", channel_scores: dict, x: "novelty.NoveltyInputs",
+                     meta: pd.DataFrame) -> pd.DataFrame:
+    """report.ablation_table of the chosen familiarity, its regions' ablation included."""
+    return report.ablation_table(model, model.p_values(channel_scores, model.region(x)), meta,
+                                 pooled_p=pooled_p_values(model, channel_scores, meta))
 
 
 def pooled_p_values(model: "novelty.NoveltyModel", channel_scores: dict, meta: pd.DataFrame) -> dict | None:
