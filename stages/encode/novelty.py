@@ -36,10 +36,13 @@ units (``reference_regions``): k-means of the fit frames' image statistics draws
 frame's score becomes (s − median) / IQR of the calibrate frames in its region (a Mondrian-style
 reference, Vovk et al. 2005). A world that is novel everywhere (snow: white ground, flakes on every
 frame) then no longer hides a camera pointed at its ground among its own ordinary frames, which a
-pooled reference ranks as novel as the fault; the regions are unsupervised and name no property. The familiarity is ``log min_c p_c`` (``min_p``: the most
-alarming channel decides) or ``Σ_c log p_c`` (``fisher``); higher = more familiar. Which channels
-and which rule: chosen on the choose roles only (calibrate against the validation-shift world and
-the calibrate fault episodes), by floating forward selection (forward steps, each followed by dropping what became redundant).
+pooled reference ranks as novel as the fault; the regions are unsupervised and name no property.
+The familiarity is ``log min_c p_c`` (``min_p``: the most alarming channel decides) or
+``Σ_c log p_c`` (``fisher``); higher = more familiar. Which channels, which rule and how many regions:
+chosen on the choose roles only (calibrate against the validation-shift world and the calibrate
+fault episodes), by floating forward selection (forward steps, each followed by dropping what
+became redundant), with the objective cross-fitted over folds of calibrate paths
+(:func:`stages.encode.experience.crossfit_p_values`).
 """
 from __future__ import annotations
 
@@ -253,6 +256,12 @@ class NoveltyModel:
     knn: object | None = None
 
     FORMAT = "caml.novelty_model/1"
+
+    def __setstate__(self, state: dict) -> None:
+        # a model saved before reference regions existed: one pooled reference, as it was fitted
+        state.setdefault("regions", None)
+        state.setdefault("region_scale", {})
+        self.__dict__.update(state)
 
     def save(self, path) -> "Path":
         """Write the model atomically (joblib: fitted scikit-learn estimators and arrays)."""

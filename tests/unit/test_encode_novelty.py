@@ -392,3 +392,19 @@ def test_crossfit_p_values_never_count_a_frame_in_its_own_reference():
     top = np.argmax(np.where(fold >= 0, scores["a"], -1))
     n_ref = ((fold >= 0) & (fold != fold[top])).sum()
     assert p_cal["a"][np.flatnonzero(fold >= 0).tolist().index(top)] == 1 / (1 + n_ref)
+
+
+def test_a_model_saved_before_reference_regions_loads_with_one_pooled_reference(tmp_path):
+    import joblib
+
+    m = novelty.NoveltyModel(grid=(1, 1), per_cell=131, orb_far=1, colour_far=1, channels=("layout_kl",))
+    m.set_reference({"layout_kl": np.array([1.0, 2.0, 3.0])})
+    old = novelty.NoveltyModel.__new__(novelty.NoveltyModel)
+    state = dict(m.__dict__)
+    del state["regions"], state["region_scale"]           # what an earlier version pickled
+    old.__dict__.update(state)
+    joblib.dump({"format": novelty.NoveltyModel.FORMAT, "model": old}, tmp_path / "old.joblib")
+    loaded = novelty.NoveltyModel.load(tmp_path / "old.joblib")
+    assert loaded.regions is None and loaded.n_regions == 1
+    x = novelty.NoveltyInputs(np.zeros((2, 131)), np.zeros((2, 7)), np.zeros((2, 2)), np.array([0.0, 9.0]), np.zeros(2))
+    np.testing.assert_allclose(np.exp(loaded.familiarity(x)), [1.0, 1 / 4])
