@@ -36,7 +36,7 @@ from stages.simulate.camera import decode_png  # noqa: E402
 def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray], model: novelty.NoveltyModel | None) -> None:
     for im in images[:5]:  # warm-up (ORB detector creation, first HDP call)
         encoder.transform([im])
-    t_words = t_hdp = t_novelty = 0.0
+    t_words = t_hdp = t_novelty = t_region = 0.0
     for im in images:
         tic = time.perf_counter()
         docs, orb, colour = encoder.front_end.transform_with_distances([im])
@@ -53,14 +53,21 @@ def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray], model: no
                                      (model.orb_far, model.colour_far), np.zeros(1), np.zeros(1), cells,
                                      model.colour_bins if "colour_rarity" in model.channels else None)
             model.familiarity(x)
+        done = time.perf_counter()
+        if model is not None:      # the reference region alone, timed again (a part of familiarity above)
+            model.region(x)
+            t_region += time.perf_counter() - done
         t_words += mid - tic
         t_hdp += end - mid
-        t_novelty += time.perf_counter() - end
+        t_novelty += done - end
     n = len(images)
     print(f"encode, one frame at a time ({n} frames)")
     print(f"  ORB + words + colour (with distances): {1e3 * t_words / n:7.2f} ms/frame")
     print(f"  HDP inference:                         {1e3 * t_hdp / n:7.2f} ms/frame")
     print(f"  novelty inputs + familiarity:          {1e3 * t_novelty / n:7.2f} ms/frame")
+    if model is not None:
+        print(f"    of which the reference region:       {1e3 * t_region / n:7.2f} ms/frame "
+              f"({model.n_regions} regions)")
     print(f"  total:                                 {1e3 * (t_words + t_hdp + t_novelty) / n:7.2f} ms/frame"
           "   (target ≤ 6 ms)")
 

@@ -303,10 +303,8 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
         table.append({"regions": n_regions, "rule": rule, "channels": "+".join(chosen), "objective": value,
                       "selected": True})
         if best is None or value > best[0]:
-            best = (value, n_regions, chosen, rule)
-    _, n_regions, model.channels, model.rule = best
-    model.fit_regions(x.subset(sample), n_regions, nv.region_components)
-    region = model.region(x)
+            best = (value, n_regions, chosen, rule, model.regions, region)
+    _, n_regions, model.channels, model.rule, model.regions, region = best
     # every threshold judged on calibrate reads its frames as new frames are read: each fold against
     # the others' reference (against the full one, calibrate frames look more familiar than new ones)
     p_cf, _ = crossfit_p_values(model, {c: channel_scores[c] for c in model.channels}, region, folds, [],

@@ -386,7 +386,9 @@ class NoveltyModel:
         spread), then the standardised scores a p-value is counted against."""
         self.region_scale = {}
         if self.regions is not None:
-            region = np.zeros(len(next(iter(scores.values()))), np.int64) if region is None else np.asarray(region)
+            if region is None:
+                raise ValueError("NoveltyModel.set_reference: this model has reference regions; pass the frames' regions")
+            region = np.asarray(region)
             for name, s in scores.items():
                 s = np.asarray(s, np.float64)
                 pooled = _median_iqr(s, 1.0)

@@ -76,6 +76,8 @@ def test_reference_regions_judge_a_score_against_frames_that_look_like_it():
     assert p[0] == 1 / 201 and p_pooled[0] > 0.4 and p[1] > 0.3
     with pytest.raises(ValueError, match="pass the rows' regions"):
         m.p_values({"a": s_cal})
+    with pytest.raises(ValueError, match="pass the frames' regions"):
+        m.set_reference({"a": s_cal})
     # a region with too few calibrate frames takes the pooled median and IQR
     m.set_reference({"a": s_cal}, region, min_region_frames=101)
     np.testing.assert_allclose(m.region_scale["a"][0], np.median(s_cal))
