@@ -335,6 +335,17 @@ def seeds_tables(rec: Node) -> str:
                              drows or [[DASH, DASH, DASH]])
 
 
+@table("pursuit_information")
+def pursuit_information(src: Sources) -> str:
+    """scripts/pursuit_information.py: the laws on the estimate and on the true state."""
+    t = src.csv("plots/checks/pursuit_information.csv")
+    rows = [[r.set, r.law, r.observation, n(r.games), f"{r.capture_share:.4f}",
+             ci({"mean": r.minus_intercept_estimate, "ci_low": r.ci_low, "ci_high": r.ci_high}, lambda x: f"{x:+.4f}"),
+             f"{r.capturable_share:.4f}"] for r in t.itertuples()]
+    return md(["set", "law", "observes", "games", "capture share", "minus the law on the estimate [95 %]",
+               "capturable"], rows)
+
+
 # ---- introspection.md ---------------------------------------------------------------------------
 
 @table("cluster_pursuit_strategies")

@@ -1,0 +1,149 @@
+"""What limits a pursuer that reads the Kalman estimate: the information or the aim (issue 23).
+
+The intercept law captures 0.315 of the selection set where 0.347 is capturable at all (the
+scenarios' ``capturable`` bound: a straight run at top speed from the start reaches the target's path
+within the capture radius). This script splits that gap by playing the laws twice on the same
+scenarios, once on the estimate (what every agent reads) and once on the true target and pursuer
+state (what no agent can read):
+
+* ``intercept``: the project's law (``stages.simulate.baselines.InterceptPoint``), which aims where
+  a straight run meets the target exactly (radius 0);
+* ``intercept_radius``: the same aim point solved with the capture radius, |r + v·t| = V·t + R
+  (``--radius-share`` of the game's radius), which wastes no time reaching the target's centre.
+
+On the truth, the gap between a law and the bound is its aim; between a law on the estimate and on
+the truth, what the estimate's error costs. The train-stream scenarios only (validation, selection and
+the training games: no law is fitted on any); the test games are not played.
+
+    python scripts/pursuit_information.py [--out plots/checks/pursuit_information.csv]
+
+The true-state observation is built here (:class:`TruthGames`) rather than in the simulator, so the
+pursuit stages' code, and with it their locks, are untouched.
+"""
+from __future__ import annotations
+
+import argparse
+from contextlib import contextmanager
+from pathlib import Path
+from unittest import mock
+
+import numpy as np
+import pandas as pd
+
+from stages import artifacts, bootstrap
+from stages.params import GameParams, TrainPursuitParams, load_params
+from stages.simulate import dynamics as dyn
+from stages.simulate import play
+from stages.simulate.baselines import InterceptPoint, _geometry
+from stages.simulate.games import OBS_LAYOUT, PursuitGames
+from stages.simulate.scenarios import SCENARIO_SCHEMA
+from stages.train.ddpg import split_validation
+
+TRAIN_SCENARIOS = "simulate/pursuit_train"
+
+
+class TruthGames(PursuitGames):
+    """The batched games, observed without error: the ``full`` layout filled with the true target
+    state and the true pursuer position and velocity; the covariance entries are 0 (nothing is
+    uncertain)."""
+
+    def observe(self, kind="full", slots=None) -> np.ndarray:
+        if kind != "full":
+            raise ValueError(f"TruthGames observes the full layout only, got {kind!r}")
+        m = self.live if slots is None else slots
+        layout = OBS_LAYOUT["full"]
+        out = np.zeros((len(self.q[m]), layout.dim))
+        out[:, layout.target] = self.q[m]
+        out[:, layout.pursuer] = np.concatenate([self.p[m], dyn.velocity(self.h[m], self.s[m])], axis=-1)
+        return out
+
+
+@contextmanager
+def observed_truthfully():
+    """``play.play_games`` on :class:`TruthGames` for the duration."""
+    with mock.patch.object(play, "PursuitGames", TruthGames):
+        yield
+
+
+class RadiusIntercept(InterceptPoint):
+    """Intercept guidance that counts the capture radius: the earliest t with |r + v·t| = V·t + R, R =
+    ``margin`` × the capture radius (closest approach where no such t exists, as the law does)."""
+
+    margin: float = 0.9
+
+    def aim(self, obs: np.ndarray) -> np.ndarray:
+        r, v, _, _ = _geometry(obs)
+        V, R = self.game.pursuer_max_speed, self.margin * self.game.capture_radius
+        a = (v * v).sum(1) - V**2
+        b = 2 * ((r * v).sum(1) - V * R)
+        c = (r * r).sum(1) - R**2
+        disc = b * b - 4 * a * c
+        sq = np.sqrt(np.maximum(disc, 0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            roots = np.stack([(-b - sq) / (2 * a), (-b + sq) / (2 * a)], -1)
+        roots = np.where((disc >= 0)[:, None] & (roots > 0), roots, np.inf)
+        t_hit = np.where(c <= 0, 0.0, roots.min(1))           # already within R of the target
+        t_closest = np.maximum(0.0, -(r * v).sum(1) / np.maximum((v * v).sum(1), 1e-12))
+        t = np.where(np.isfinite(t_hit), t_hit, t_closest)
+        aim = r + v * t[:, None]
+        return np.arctan2(aim[:, 1], aim[:, 0])
+
+
+def captures(law, scenarios: dict, game: GameParams, truth: bool) -> np.ndarray:
+    """Per scenario (in order), whether ``law`` captured, on the truth or on the estimate."""
+    if truth:
+        with observed_truthfully():
+            games = play.play_games(law, scenarios, game, record_steps=False).games
+    else:
+        games = play.play_games(law, scenarios, game, record_steps=False).games
+    return (games["outcome"] == dyn.OUTCOMES[dyn.WIN]).to_numpy()
+
+
+def capture_share(law, scenarios: dict, game: GameParams, truth: bool) -> float:
+    return float(captures(law, scenarios, game, truth).mean())
+
+
+def information_table(scenario_sets: dict[str, dict], game: GameParams, radius_share: float,
+                      n_boot: int = 1000) -> pd.DataFrame:
+    """One row per (set, law, observation): the capture share, its difference to the intercept law on
+    the estimate (what the agents are measured against) with a 95 % bootstrap interval paired by game,
+    and the set's capturable bound."""
+    radius = RadiusIntercept("intercept_radius", game, True)
+    radius.margin = radius_share
+    laws = [InterceptPoint("intercept", game, True), radius]
+    rows = []
+    for name, sc in scenario_sets.items():
+        bound = float(np.mean(sc["capturable"]))
+        won = {(law.name, truth): captures(law, sc, game, truth).astype(np.float64)
+               for law in laws for truth in (False, True)}
+        reference = won[("intercept", False)]
+        games = np.arange(len(reference))
+        for (law, truth), w in won.items():
+            diff = bootstrap.paired_difference(lambda _y, x: float(x.mean()), reference, w, reference, games,
+                                               n_boot=n_boot)
+            rows.append({"set": name, "law": law, "observation": "truth" if truth else "estimate",
+                         "games": len(w), "capture_share": round(float(w.mean()), 4),
+                         "minus_intercept_estimate": diff["mean"], "ci_low": diff["ci_low"],
+                         "ci_high": diff["ci_high"], "capturable_share": round(bound, 4)})
+    return pd.DataFrame(rows)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default="plots/checks/pursuit_information.csv")
+    ap.add_argument("--radius-share", type=float, default=0.9,
+                    help="the radius-aware law aims this share of the capture radius short of the target")
+    args = ap.parse_args()
+    game = load_params(GameParams, "simulate.pursuit.game")
+    tp = load_params(TrainPursuitParams, "train.pursuit")
+    scenarios = {k: np.asarray(v) for k, v in artifacts.read(TRAIN_SCENARIOS, SCENARIO_SCHEMA).to_pydict().items()}
+    train, val, select = split_validation(scenarios, tp.eval_games, tp.select_games)
+    # the train scenarios too: no law is fitted on them, so they are only more games of the same kind
+    # (a tighter figure than the selection set's 1,000)
+    out = information_table({"validation": val, "selection": select, "train": train}, game, args.radius_share)
+    print(out.to_string(index=False))
+    artifacts.write_csv(out, Path(args.out))
+
+
+if __name__ == "__main__":
+    main()
