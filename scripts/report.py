@@ -540,6 +540,16 @@ def familiarity_window(src: Sources) -> str:
                   "holdout paths that alarm"], drows))
 
 
+@table("familiarity_window_baselines")
+def familiarity_window_baselines(src: Sources) -> str:
+    win = src.metrics("encode_obstacles")["familiarity_window"]
+    tasks = ("test_vs_holdout", "test_other_ground_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout")
+    keys = sorted((k for k in win if re.fullmatch(r"n\d+", k)), key=lambda k: int(k[1:]))
+    rows = [[key[1:]] + [f"{f3(win[key][t]['ks_softmax'])} / {f3(win[key][t]['mmd_topics'])} / {f3(win[key][t]['auroc'])}"
+                         if "ks_softmax" in win[key].get(t, {}) else DASH for t in tasks] for key in keys]
+    return md(["first N frames of a path"] + [f"{t} (KS softmax / MMD topics / ours)" for t in tasks], rows)
+
+
 @table("unseen_shifts")
 def unseen_shifts(src: Sources) -> str:
     t = src.csv("plots/checks/unseen_shifts.csv", ("world", "differs_by", "frames", "accuracy",

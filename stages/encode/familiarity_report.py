@@ -181,8 +181,16 @@ def choose_window_aggregate(familiarity: np.ndarray, meta: pd.DataFrame, n: int)
     return window.choose_aggregate(w["calibrate"], outs)
 
 
+WINDOW_BASELINES = ("ks_softmax", "mmd_topics")
+# the window report's tasks: (task, the out-of-distribution paths), holdout paths the other side
+WINDOW_TASKS = (("test_vs_holdout", "test"), ("fault_vs_holdout", "fault_holdout"),
+                ("test_own_ground_vs_holdout", "test_own_ground"),
+                ("test_other_ground_vs_holdout", "test_other_ground"))
+
+
 def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int, ...], false_alarm: float,
-                  aggregate: str = "mean", detection_window: int | None = None) -> dict:
+                  aggregate: str = "mean", detection_window: int | None = None,
+                  p_blocked: np.ndarray | None = None, topics: np.ndarray | None = None) -> dict:
     """AUROC over paths of each path's first N frames (mean and KS), test paths and fault episodes
     against holdout paths, and the frames until detection at ``false_alarm`` of calibrate paths.
 
@@ -190,25 +198,23 @@ def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int,
     the break is seen. The KS reference is the calibrate frames' familiarity. The headline ``auroc``
     and the detection use ``aggregate`` (the chosen one, :func:`choose_window_aggregate`); the
     detection runs the window a stream's verdict uses (``detection_window``; default the longest size).
+    With the frames' ``p_blocked`` and ``topics``, each task also gets :func:`window_baselines`.
     """
     paths = _Paths.of(meta)
     paths.check(aggregate)
+    base = {} if p_blocked is None or topics is None else window_baselines(meta, p_blocked, topics, sizes)
     out: dict = {}
     for n in sizes:
         w = paths.windows(familiarity, n, ("holdout", "test", "test_own_ground", "test_other_ground", "fault_holdout"))
         res = {}
-        for task, out_set in (("test_vs_holdout", "test"), ("fault_vs_holdout", "fault_holdout"),
-                              ("test_own_ground_vs_holdout", "test_own_ground"),
-                              ("test_other_ground_vs_holdout", "test_other_ground")):
+        for task, out_set in WINDOW_TASKS:
             if "holdout" in w and out_set in w:
-                res[task] = {}
-                for agg in window.AGGREGATES:
-                    a, b = w["holdout"][agg].to_numpy(), w[out_set][agg].to_numpy()
-                    y = np.r_[np.ones(len(a)), np.zeros(len(b))]
-                    res[task][agg] = float(roc_auc_score(y, np.r_[a, b]))
+                res[task] = {agg: _auroc_in_vs_out(w["holdout"][agg].to_numpy(), w[out_set][agg].to_numpy())
+                             for agg in window.AGGREGATES}
                 # the headline key (familiarity_window.n<N>.test_vs_holdout.auroc): the chosen aggregate
                 res[task]["auroc"] = res[task][aggregate]
                 res[task]["paths_in"], res[task]["paths_out"] = int(len(w["holdout"])), int(len(w[out_set]))
+                res[task].update(base.get(f"n{n}", {}).get(task, {}))
         out[f"n{n}"] = res
     n_det = detection_window or max(sizes)
     if paths.sets["calibrate"].any():
@@ -219,6 +225,41 @@ def window_report(familiarity: np.ndarray, meta: pd.DataFrame, sizes: tuple[int,
         out["detection"] = by[aggregate]
         out["detection_by_aggregate"] = by
     return out
+
+
+def window_baselines(meta: pd.DataFrame, p_blocked: np.ndarray, topics: np.ndarray, sizes: tuple[int, ...]) -> dict:
+    """Failing Loudly's window tests as baselines of the window report (Rabanser et al. 2019): each
+    path's first N frames against the calibrate frames, by a two-sided KS test on the classifier's
+    softmax (``ks_softmax``, log p) and by the RBF MMD² of the topic layouts (``mmd_topics``, its
+    negative; γ by the median heuristic on the calibrate frames). AUROC over paths as in
+    :func:`window_report` (higher = more familiar, holdout paths the in-distribution side):
+    ``{"n<N>": {task: {baseline: auroc}}}``."""
+    paths = _Paths.of(meta)
+    cal = paths.sets["calibrate"]
+    if not cal.any():
+        return {}
+    ref_p, ref_t = np.asarray(p_blocked, np.float64)[cal], np.asarray(topics, np.float64)[cal]
+    gamma = window.rbf_gamma(ref_t)
+    yy = window.kernel_within(ref_t, gamma)
+
+    def scores(name: str, n: int) -> dict[str, np.ndarray]:
+        idx = np.flatnonzero(paths.sets[name])
+        rows = [idx[r] for r in window.first_rows(paths.key[idx], paths.step[idx], n)]
+        return {"ks_softmax": np.array([window.ks_softmax_log_p(p_blocked[r], ref_p) for r in rows]),
+                "mmd_topics": -np.array([window.mmd2(topics[r], ref_t, gamma, yy) for r in rows])}
+
+    out: dict = {}
+    for n in sizes:
+        w = {name: scores(name, n) for name in ("holdout",) + tuple(s for _, s in WINDOW_TASKS)
+             if paths.sets[name].any()}
+        out[f"n{n}"] = {task: {b: _auroc_in_vs_out(w["holdout"][b], w[s][b]) for b in WINDOW_BASELINES}
+                        for task, s in WINDOW_TASKS if "holdout" in w and s in w}
+    return out
+
+
+def _auroc_in_vs_out(inside: np.ndarray, outside: np.ndarray) -> float:
+    """AUROC of telling ``inside`` (higher = familiar) from ``outside`` by the score."""
+    return float(roc_auc_score(np.r_[np.ones(len(inside)), np.zeros(len(outside))], np.r_[inside, outside]))
 
 
 def _detection(familiarity: np.ndarray, paths: _Paths, n: int, aggregate: str, false_alarm: float) -> dict:

@@ -127,7 +127,8 @@ def main() -> None:
     nv = params.novelty
     aggregate, aggregate_table = ((nv.window_aggregate, {}) if nv.window_aggregate != "auto"
                                   else report.choose_window_aggregate(familiarity, meta, nv.online_window))
-    windows = report.window_report(familiarity, meta, nv.windows, nv.false_alarm, aggregate, nv.online_window)
+    windows = report.window_report(familiarity, meta, nv.windows, nv.false_alarm, aggregate, nv.online_window,
+                                   meta["p_blocked"].to_numpy(np.float64), topics)
     windows["aggregate"] = {"chosen": aggregate, "frames": nv.online_window, "choose_auroc": aggregate_table,
                             "chosen_on": ["calibrate", *report.CHOOSE_WINDOW_SETS] if aggregate_table else []}
     stream = report.stream_threshold(familiarity, meta, nv.online_window, nv.false_alarm, aggregate)

@@ -9,7 +9,11 @@ verdict says so) is aggregated two ways:
   frames' (Rabanser et al. 2019, "Failing Loudly"), one-sided (the window less familiar), scored as
   log p (higher = more familiar).
 
-Which one a stream's verdict uses is chosen on the choose roles (:func:`choose_aggregate`). When the
+Which one a stream's verdict uses is chosen on the choose roles (:func:`choose_aggregate`).
+
+Failing Loudly's own window tests are baselines beside them (:func:`ks_softmax_log_p` on the
+classifier's softmax, :func:`mmd2` on the topic layouts): they test the window against the
+calibrate frames, not through the familiarity score. When the
 frames scored are themselves the KS reference's (calibrate paths, which set the alarm threshold and
 sit on the in-distribution side of the choice), each path is tested against the reference without its
 own frames (``reference_path``): a window tested against itself would look more familiar than any
@@ -22,6 +26,8 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 from scipy import stats
+from sklearn.metrics import pairwise_distances
+from sklearn.metrics.pairwise import rbf_kernel
 
 AGGREGATES = ("mean", "ks")
 
@@ -44,6 +50,53 @@ def first_frames(score, path, step, n: int) -> pd.DataFrame:
     head = d.groupby("path", sort=True).head(n)
     g = head.groupby("path", sort=True)["score"]
     return pd.DataFrame({"mean": g.mean(), "frames": g.size(), "values": g.apply(lambda s: s.to_numpy())})
+
+
+def first_rows(path, step, n: int) -> pd.Series:
+    """Each path's first ``n`` rows (by step) as an array of row positions, in path order."""
+    if n < 1:
+        raise ValueError(f"window length must be ≥ 1, got {n}")
+    path, step = np.asarray(path), np.asarray(step)
+    if len(path) != len(step):
+        raise ValueError(f"window: {len(path)} path keys and {len(step)} steps differ")
+    d = pd.DataFrame({"row": np.arange(len(path)), "path": path, "step": step}).sort_values(["path", "step"],
+                                                                                          kind="stable")
+    return d.groupby("path", sort=True).head(n).groupby("path", sort=True)["row"].apply(lambda s: s.to_numpy())
+
+
+def ks_softmax_log_p(values: np.ndarray, reference: np.ndarray) -> float:
+    """log p of the two-sided two-sample KS test of a window's softmax output against the reference
+    frames' (Rabanser et al. 2019's univariate test; a binary classifier's softmax is one number)."""
+    res = stats.ks_2samp(values, reference, alternative="two-sided", method="asymp")
+    return float(np.log(max(res.pvalue, 1e-300)))
+
+
+def rbf_gamma(reference: np.ndarray) -> float:
+    """The RBF kernel's γ by the median heuristic: 1 / the median squared distance between reference rows."""
+    d2 = pairwise_distances(np.asarray(reference, np.float64), metric="sqeuclidean")
+    med = float(np.median(d2[np.triu_indices_from(d2, k=1)]))
+    if not med > 0:
+        raise ValueError("rbf_gamma: the reference rows are all equal (median distance 0)")
+    return 1.0 / med
+
+
+def kernel_within(a: np.ndarray, gamma: float) -> float:
+    """The mean RBF kernel exp(−γ‖a_i − a_j‖²) over pairs i ≠ j of one sample (MMD²'s unbiased
+    within-sample term); a sample of one row: k(a, a) = 1."""
+    a = np.atleast_2d(np.asarray(a, np.float64))
+    if len(a) < 2:
+        return 1.0
+    k = rbf_kernel(a, gamma=gamma)
+    return float((k.sum() - np.trace(k)) / (len(a) * (len(a) - 1)))
+
+
+def mmd2(x: np.ndarray, y: np.ndarray, gamma: float, yy: float | None = None) -> float:
+    """Squared maximum mean discrepancy (Gretton et al. 2012) of a window ``x`` and the reference ``y``
+    under the RBF kernel: the within-sample terms of :func:`kernel_within` minus twice the mean
+    cross kernel. ``yy``: the reference's within term, when computed once for many windows."""
+    x, y = np.atleast_2d(np.asarray(x, np.float64)), np.atleast_2d(np.asarray(y, np.float64))
+    yy = kernel_within(y, gamma) if yy is None else yy
+    return kernel_within(x, gamma) + yy - 2.0 * float(rbf_kernel(x, y, gamma=gamma).mean())
 
 
 def ks_log_p(values: np.ndarray, reference: np.ndarray) -> float:

@@ -108,3 +108,25 @@ def test_paired_against_baselines_resamples_paths_of_the_report_tasks():
     assert out["test_vs_holdout"]["same"] == {**out["test_vs_holdout"]["same"], "mean": 0.0, "ci_low": 0.0,
                                               "ci_high": 0.0}
     assert "missing" not in out["test_vs_holdout"]
+
+
+def test_window_baselines_test_windows_against_calibrate_by_softmax_and_topics():
+    meta = pd.concat([_meta()] * 4, ignore_index=True)
+    meta["path"] = np.arange(len(meta)) // 3                           # 4 paths per role
+    rng = np.random.default_rng(3)
+    inside = meta["role"].isin(["holdout", "calibrate"]).to_numpy()
+    p_blocked = np.where(inside, rng.uniform(0.2, 0.8, len(meta)), rng.uniform(0.95, 1.0, len(meta)))
+    topics = rng.dirichlet(np.ones(4), len(meta))
+    topics[~inside] = rng.dirichlet([20.0, 1, 1, 1], (~inside).sum())   # one topic takes over outside
+    out = report.window_baselines(meta, p_blocked, topics, (1, 3))
+    assert set(out) == {"n1", "n3"}
+    assert out["n3"]["test_vs_holdout"]["ks_softmax"] == 1.0 and out["n3"]["test_vs_holdout"]["mmd_topics"] == 1.0
+    # the report carries them beside the familiarity's own aggregates
+    fam = np.where(inside, 0.0, -5.0)
+    w = report.window_report(fam, meta, (3,), 0.05, p_blocked=p_blocked, topics=topics)
+    assert set(report.WINDOW_BASELINES) <= set(w["n3"]["fault_vs_holdout"])
+    assert "ks_softmax" not in report.window_report(fam, meta, (3,), 0.05)["n3"]["test_vs_holdout"]
+    # only the calibrate frames are the reference: changing a choose role's frames changes nothing
+    moved = topics.copy()
+    moved[meta["role"].isin(["shift", "fault_calibrate"]).to_numpy()] = 0.25
+    assert report.window_baselines(meta, p_blocked, moved, (1, 3)) == out

@@ -121,3 +121,49 @@ def test_choose_aggregate_takes_the_one_that_separates_the_sets_best():
     assert window.choose_aggregate(w_in, [tie])[0] == "mean"                         # a tie: the first
     with pytest.raises(ValueError, match="no out-of-distribution"):
         window.choose_aggregate(w_in, [])
+
+
+def test_first_rows_are_each_paths_earliest_rows_by_step():
+    path = np.array(["b", "a", "b", "a", "a", "b"])
+    step = np.array([2, 1, 0, 0, 2, 1])
+    rows = window.first_rows(path, step, 2)
+    assert list(rows.index) == ["a", "b"]
+    np.testing.assert_array_equal(rows["a"], [3, 1])
+    np.testing.assert_array_equal(rows["b"], [2, 5])
+    with pytest.raises(ValueError, match="≥ 1"):
+        window.first_rows(path, step, 0)
+    with pytest.raises(ValueError, match="differ"):
+        window.first_rows(path, step[:3], 2)
+
+
+def test_ks_softmax_is_scipys_two_sided_test():
+    rng = np.random.default_rng(0)
+    ref, same, shifted = rng.uniform(size=500), rng.uniform(size=10), rng.uniform(0.8, 1.0, size=10)
+    expected = stats.ks_2samp(shifted, ref, alternative="two-sided", method="asymp").pvalue
+    assert window.ks_softmax_log_p(shifted, ref) == pytest.approx(np.log(expected))
+    # either side of the reference is a change: a window squeezed low is as far out as one squeezed high
+    assert window.ks_softmax_log_p(1 - shifted, ref) < window.ks_softmax_log_p(same, ref) - 3
+    assert window.ks_softmax_log_p(shifted, ref) < window.ks_softmax_log_p(same, ref) - 3
+
+
+def _mmd2_by_definition(x, y, gamma):
+    k = lambda a, b: np.exp(-gamma * np.sum((a - b) ** 2))  # noqa: E731
+    xx = np.mean([k(x[i], x[j]) for i in range(len(x)) for j in range(len(x)) if i != j]) if len(x) > 1 else 1.0
+    yy = np.mean([k(y[i], y[j]) for i in range(len(y)) for j in range(len(y)) if i != j])
+    xy = np.mean([k(a, b) for a in x for b in y])
+    return xx + yy - 2 * xy
+
+
+def test_mmd2_is_gretton_et_als_unbiased_estimate():
+    rng = np.random.default_rng(1)
+    x, y = rng.normal(size=(6, 3)), rng.normal(size=(40, 3))
+    gamma = window.rbf_gamma(y)
+    d2 = [np.sum((a - b) ** 2) for i, a in enumerate(y) for b in y[i + 1:]]
+    assert gamma == pytest.approx(1 / np.median(d2))
+    assert window.mmd2(x, y, gamma) == pytest.approx(_mmd2_by_definition(x, y, gamma))
+    assert window.mmd2(x[:1], y, gamma) == pytest.approx(_mmd2_by_definition(x[:1], y, gamma))
+    assert window.mmd2(x, y, gamma, window.kernel_within(y, gamma)) == pytest.approx(window.mmd2(x, y, gamma))
+    # a window drawn far from the reference is further than one drawn from it
+    assert window.mmd2(x + 3.0, y, gamma) > window.mmd2(x, y, gamma) + 0.5
+    with pytest.raises(ValueError, match="all equal"):
+        window.rbf_gamma(np.ones((5, 2)))
