@@ -135,11 +135,14 @@ train:
     seed: 3
     extra_seeds: [4, 5, 6, 7]
     seed_variants: [full, no_covariance, residual]
-    # the residual variant: the intercept law's command plus a bounded, zero-initialised correction.
+    # the residual variant: a guidance law's command plus a bounded, zero-initialised correction.
     # Chosen on the selection set (plots/train_pursuit/levers.csv, variant residual): bound 0.25, a 20k
     # critic burn-in and lr 3e-4 were no better; keep_law lets keep_best keep the law itself.
+    # The law: robust_intercept, which beats intercept on every train-stream set (no test game;
+    # plots/checks/pursuit_information.csv: validation +0.010, selection +0.002, the 28,000 train games
+    # +0.0069 [+0.0059, +0.0080] capture share); the lever rows above were run on intercept.
     residual:
-      law: intercept
+      law: robust_intercept
       bound: 0.5
       init_scale: 0.0
       keep_law: true
@@ -203,8 +206,12 @@ record:
     batch_size: 5000
     save_steps: true
     baselines:
-      policies: [bearing, bearing_full_speed, intercept, pn]
+      # intercept_radius: the intercept aim solved with the capture radius; robust_intercept: that aim
+      # hedged over the Kalman estimate's sigma points (stages/simulate/baselines.py; issue 23)
+      policies: [bearing, bearing_full_speed, intercept, pn, intercept_radius, robust_intercept]
       pn_gain: 3.0
+      capture_margin: 0.9
+      sigma_kappa: 1.0
     speed_bins: [0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0]
     distance_bins: [0.0, 200.0, 400.0, 600.0, 800.0, 1000.0, 1200.0]
     angle_bins: 12
@@ -214,7 +221,7 @@ record:
     gallery_wins: 17
     # test captures over every training seed (train.pursuit.seed + extra_seeds), 95 % bootstrap intervals
     seed_variants: [full, no_covariance, residual]
-    seed_differences: [full_minus_no_covariance, residual_minus_intercept]
+    seed_differences: [full_minus_no_covariance, residual_minus_intercept, residual_minus_robust_intercept]
     bootstrap: 2000
     bootstrap_seed: 0
     confidence: 0.95

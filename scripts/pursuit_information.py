@@ -9,7 +9,10 @@ state (what no agent can read):
 * ``intercept``: the project's law (``stages.simulate.baselines.InterceptPoint``), which aims where
   a straight run meets the target exactly (radius 0);
 * ``intercept_radius``: the same aim point solved with the capture radius, |r + v·t| = V·t + R
-  (``--radius-share`` of the game's radius), which wastes no time reaching the target's centre.
+  (``--radius-share`` of the game's radius), which wastes no time reaching the target's centre;
+* ``robust_intercept``: the radius-aware aim hedged over the estimate's sigma points
+  (``stages.simulate.baselines.RobustIntercept``); on the truth its covariance is 0 and it is the
+  radius-aware law.
 
 On the truth, the gap between a law and the bound is its aim; between a law on the estimate and on
 the truth, what the estimate's error costs. The train-stream scenarios only (validation, selection and
@@ -34,7 +37,7 @@ from stages import artifacts, bootstrap
 from stages.params import GameParams, TrainPursuitParams, load_params
 from stages.simulate import dynamics as dyn
 from stages.simulate import play
-from stages.simulate.baselines import InterceptPoint, _geometry
+from stages.simulate.baselines import InterceptPoint, RadiusIntercept, RobustIntercept
 from stages.simulate.games import OBS_LAYOUT, PursuitGames
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 from stages.train.ddpg import split_validation
@@ -65,30 +68,6 @@ def observed_truthfully():
         yield
 
 
-class RadiusIntercept(InterceptPoint):
-    """Intercept guidance that counts the capture radius: the earliest t with |r + v·t| = V·t + R, R =
-    ``margin`` × the capture radius (closest approach where no such t exists, as the law does)."""
-
-    margin: float = 0.9
-
-    def aim(self, obs: np.ndarray) -> np.ndarray:
-        r, v, _, _ = _geometry(obs)
-        V, R = self.game.pursuer_max_speed, self.margin * self.game.capture_radius
-        a = (v * v).sum(1) - V**2
-        b = 2 * ((r * v).sum(1) - V * R)
-        c = (r * r).sum(1) - R**2
-        disc = b * b - 4 * a * c
-        sq = np.sqrt(np.maximum(disc, 0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            roots = np.stack([(-b - sq) / (2 * a), (-b + sq) / (2 * a)], -1)
-        roots = np.where((disc >= 0)[:, None] & (roots > 0), roots, np.inf)
-        t_hit = np.where(c <= 0, 0.0, roots.min(1))           # already within R of the target
-        t_closest = np.maximum(0.0, -(r * v).sum(1) / np.maximum((v * v).sum(1), 1e-12))
-        t = np.where(np.isfinite(t_hit), t_hit, t_closest)
-        aim = r + v * t[:, None]
-        return np.arctan2(aim[:, 1], aim[:, 0])
-
-
 def captures(law, scenarios: dict, game: GameParams, truth: bool) -> np.ndarray:
     """Per scenario (in order), whether ``law`` captured, on the truth or on the estimate."""
     if truth:
@@ -108,14 +87,14 @@ def information_table(scenario_sets: dict[str, dict], game: GameParams, radius_s
     """One row per (set, law, observation): the capture share, its difference to the intercept law on
     the estimate (what the agents are measured against) with a 95 % bootstrap interval paired by game,
     and the set's capturable bound."""
-    radius = RadiusIntercept("intercept_radius", game, True)
-    radius.margin = radius_share
-    laws = [InterceptPoint("intercept", game, True), radius]
+    laws = [InterceptPoint("intercept", game, True), RadiusIntercept("intercept_radius", game, True, margin=radius_share),
+            RobustIntercept("robust_intercept", game, True, margin=radius_share)]
     rows = []
     for name, sc in scenario_sets.items():
         bound = float(np.mean(sc["capturable"]))
+        # robust_intercept on the truth is the radius-aware law (no uncertainty to hedge over): not played
         won = {(law.name, truth): captures(law, sc, game, truth).astype(np.float64)
-               for law in laws for truth in (False, True)}
+               for law in laws for truth in ((False,) if isinstance(law, RobustIntercept) else (False, True))}
         reference = won[("intercept", False)]
         games = np.arange(len(reference))
         for (law, truth), w in won.items():

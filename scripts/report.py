@@ -174,11 +174,12 @@ def headline(src: Sources) -> str:
     fam = enc["familiarity"]["test_vs_holdout"]
     best = max((s for s in BASELINES if s in fam), key=lambda s: fam[s]["auroc"])
     perf, tr = pred["performance"]["test"], pred["triage"]
+    seeds = rec["captures_over_seeds"]
     rows = [
-        ["pursuit: DDPG (full) test captures, share of the capturable bound",
-         f"{n(rec['captures']['ddpg_full'])} ({pct(rec['share_of_bound']['ddpg_full'])})",
-         f"intercept guidance {n(rec['captures']['intercept'])} ({pct(rec['share_of_bound']['intercept'])})",
-         "[pursuit](docs/results/pursuit.md)"],
+        ["pursuit: DDPG test captures, mean over 5 seeds: full / residual (on robust intercept)",
+         f"{seeds['full']['mean']:,.0f} / {seeds['residual']['mean']:,.0f}",
+         f"intercept {n(rec['captures']['intercept'])}, robust intercept {n(rec['captures']['robust_intercept'])}"
+         f" (bound {n(rec['capturable'])})", "[pursuit](docs/results/pursuit.md)"],
         ["pursuit: P(capture) before the game, AUROC (trees on the conditions)",
          f3(pp["pre_game"]["gbm on conditions"]["auroc"]),
          f"historical binned rate {f3(pp['pre_game']['binned rate (conditions)']['auroc'])}",
@@ -212,10 +213,12 @@ POLICY_LABELS = {
     "bearing_full_speed": "bearing-following at full speed",
     "pn": "proportional navigation",
     "intercept": "predicted-intercept-point guidance",
+    "intercept_radius": "intercept guidance aimed with the capture radius",
+    "robust_intercept": "robust intercept: the radius-aware aim hedged over the estimate's sigma points",
     "ddpg_full": "DDPG, full observation",
     "ddpg_no_covariance": "DDPG, no covariance (the same state without the covariance entries)",
     "ddpg_no_uncertainty": "DDPG, no uncertainty (the text's positions only)",
-    "ddpg_residual": "DDPG residual (intercept law + learned correction)",
+    "ddpg_residual": "DDPG residual (train.pursuit.residual.law + learned correction)",
 }
 def ordered(policies) -> list[str]:
     """The labelled policies first, in the labels' order, then any new one by name."""
@@ -314,9 +317,14 @@ def pursuit_seeds(src: Sources) -> str:
     return seeds_tables(src.metrics("record_pursuit"))
 
 
-@table("pursuit_seeds_second_machine")
-def pursuit_seeds_second_machine(src: Sources) -> str:
-    return seeds_tables(src.json_file("plots/checks/record_pursuit_second_machine.json"))
+@table("pursuit_seeds_before_robust_law")
+def pursuit_seeds_before_robust_law(src: Sources) -> str:
+    return seeds_tables(src.json_file("plots/checks/record_pursuit_before_robust_law.json"))
+
+
+@table("pursuit_seeds_first_machine")
+def pursuit_seeds_first_machine(src: Sources) -> str:
+    return seeds_tables(src.json_file("plots/checks/record_pursuit_first_machine.json"))
 
 
 def seeds_tables(rec: Node) -> str:

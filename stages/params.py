@@ -268,7 +268,7 @@ class PursuitScenarioParams:
 # The DDPG variants (stages.train.ddpg.VARIANT_OBS names what each observes) and the guidance laws a
 # residual policy may start from (stages.simulate.baselines.make_baselines).
 PURSUIT_VARIANTS = ("full", "no_covariance", "no_uncertainty", "residual")
-PURSUIT_LAWS = ("bearing", "bearing_full_speed", "intercept", "pn")
+PURSUIT_LAWS = ("bearing", "bearing_full_speed", "intercept", "pn", "intercept_radius", "robust_intercept")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -279,6 +279,9 @@ class BaselineParams:
         PURSUIT_LAWS, choices=PURSUIT_LAWS,
         doc="which baselines play the test scenarios")
     pn_gain: float = spec(3.0, gt=0, doc="proportional-navigation gain N")
+    capture_margin: float = spec(0.9, ge=0, le=1, doc="intercept_radius / robust_intercept aim this share of "
+                                                       "the capture radius short of the target's centre")
+    sigma_kappa: float = spec(1.0, gt=0, doc="robust_intercept's sigma-point spread κ (Julier and Uhlmann)")
 
 
 @dataclasses.dataclass(frozen=True)

@@ -14,6 +14,7 @@ import numpy as np
 from stages.params import BaselineParams, GameParams
 from stages.simulate.dynamics import max_turn, wrap_angle
 from stages.simulate.games import OBS_LAYOUT, ObsKind
+from stages.simulate.tracker import TRIL
 from stages.simulate.play import Policy
 
 _FULL = OBS_LAYOUT["full"]
@@ -61,6 +62,28 @@ class BearingFollowing(_HeadingLaw):
         return np.arctan2(r[:, 1], r[:, 0])
 
 
+def intercept_time(r: np.ndarray, v: np.ndarray, speed: float, reach: float = 0.0) -> np.ndarray:
+    """Per game, the earliest t > 0 at which a straight run at ``speed`` comes within ``reach`` of a
+    target at relative position r moving at v: |r + v·t| = speed·t + reach; where no such t exists
+    (the target outruns the pursuer), its time of closest approach to the pursuer's position."""
+    a = (v * v).sum(1) - speed**2
+    b = 2 * ((r * v).sum(1) - speed * reach)
+    c = (r * r).sum(1) - reach**2
+    disc = b * b - 4 * a * c
+    sq = np.sqrt(np.maximum(disc, 0))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        roots = np.stack([(-b - sq) / (2 * a), (-b + sq) / (2 * a)], -1)
+        linear = np.where(b < 0, -c / b, np.nan)
+    roots = np.where(np.abs(a)[:, None] < 1e-9, linear[:, None], roots)
+    roots = np.where((disc >= 0)[:, None] & (roots > 0), roots, np.inf)
+    t_hit = roots.min(1)
+    if reach > 0:
+        t_hit = np.where(c <= 0, 0.0, t_hit)                  # already within reach: aim at it now
+    vv = np.maximum((v * v).sum(1), 1e-12)
+    t_closest = np.maximum(0.0, -(r * v).sum(1) / vv)
+    return np.where(np.isfinite(t_hit), t_hit, t_closest)
+
+
 class InterceptPoint(_HeadingLaw):
     """Predicted-intercept-point guidance at top speed: aim where a straight run at vmax meets the
     estimated target on its straight line; where no such point exists (the target outruns the
@@ -68,23 +91,69 @@ class InterceptPoint(_HeadingLaw):
 
     def aim(self, obs: np.ndarray) -> np.ndarray:
         r, v, _, _ = _geometry(obs)
-        V = self.game.pursuer_max_speed
-        a = (v * v).sum(1) - V**2
-        b = 2 * (r * v).sum(1)
-        c = (r * r).sum(1)
-        disc = b * b - 4 * a * c
-        sq = np.sqrt(np.maximum(disc, 0))
-        with np.errstate(divide="ignore", invalid="ignore"):
-            roots = np.stack([(-b - sq) / (2 * a), (-b + sq) / (2 * a)], -1)
-            linear = np.where(b < 0, -c / b, np.nan)
-        roots = np.where(np.abs(a)[:, None] < 1e-9, linear[:, None], roots)
-        roots = np.where((disc >= 0)[:, None] & (roots > 0), roots, np.inf)
-        t_hit = roots.min(1)
-        vv = np.maximum((v * v).sum(1), 1e-12)
-        t_closest = np.maximum(0.0, -(r * v).sum(1) / vv)
-        t = np.where(np.isfinite(t_hit), t_hit, t_closest)
+        aim = r + v * intercept_time(r, v, self.game.pursuer_max_speed)[:, None]
+        return np.arctan2(aim[:, 1], aim[:, 0])
+
+
+@dataclass
+class RadiusIntercept(_HeadingLaw):
+    """Intercept guidance that counts the capture radius: aim at the target's position at the earliest
+    t with |r + v·t| = vmax·t + R, R = ``margin`` × the capture radius (the plain law solves R = 0,
+    and spends the last R metres' time reaching the target's centre)."""
+
+    margin: float = 0.9
+
+    def aim(self, obs: np.ndarray) -> np.ndarray:
+        r, v, _, _ = _geometry(obs)
+        t = intercept_time(r, v, self.game.pursuer_max_speed, self.margin * self.game.capture_radius)
         aim = r + v * t[:, None]
         return np.arctan2(aim[:, 1], aim[:, 0])
+
+
+def sigma_points(x: np.ndarray, P: np.ndarray, kappa: float) -> tuple[np.ndarray, np.ndarray]:
+    """Julier and Uhlmann's 2n + 1 sigma points of each N(x, P) and their weights: x, then
+    x ± the columns of √((n + κ)·P) (Cholesky), weights κ/(n + κ) and 1/(2(n + κ)). Vectorised over
+    games (filterpy's ``JulierSigmaPoints`` makes the same points one state at a time)."""
+    n = x.shape[1]
+    root = np.linalg.cholesky((n + kappa) * P + 1e-9 * np.eye(n))
+    cols = np.transpose(root, (0, 2, 1))                      # row i: the i-th column of the root
+    points = np.concatenate([x[:, None], x[:, None] + cols, x[:, None] - cols], axis=1)
+    weights = np.r_[kappa / (n + kappa), np.full(2 * n, 0.5 / (n + kappa))]
+    return points, weights
+
+
+@dataclass
+class RobustIntercept(_HeadingLaw):
+    """Intercept guidance that hedges over the estimate's uncertainty. The candidate headings are the
+    radius-aware intercept aims (:class:`RadiusIntercept`) of the Kalman estimate and of each of its
+    sigma points (:func:`sigma_points` of the target estimate and its covariance); the law takes the
+    candidate under which the most sigma-point weight would be captured by a straight run at top speed
+    (closest approach within the capture radius), the estimate's own aim on ties. Certainty
+    equivalence aims at the mean target alone; a target whose velocity is still uncertain may be
+    caught by a heading that covers more of what it could be doing."""
+
+    margin: float = 0.9
+    kappa: float = 1.0
+
+    def aim(self, obs: np.ndarray) -> np.ndarray:
+        n = len(obs)
+        aimer = RadiusIntercept(self.name, self.game, self.full_speed, margin=self.margin)
+        P = np.zeros((n, 4, 4))
+        P[:, TRIL[0], TRIL[1]] = obs[:, _FULL.cov]
+        P = P + np.transpose(np.tril(P, -1), (0, 2, 1))       # the upper triangle from the lower
+        points, weights = sigma_points(obs[:, _FULL.target], P, self.kappa)
+        k = points.shape[1]
+        hypotheses = np.repeat(obs, k, axis=0)
+        hypotheses[:, _FULL.target] = points.reshape(-1, 4)
+        candidates = np.c_[aimer.aim(obs), aimer.aim(hypotheses).reshape(n, k)]
+        r = points[..., :2] - obs[:, None, _FULL.pursuer][..., :2]        # (n, k, 2)
+        heading = np.stack([np.cos(candidates), np.sin(candidates)], -1)  # (n, c, 2)
+        w = points[:, None, :, 2:] - self.game.pursuer_max_speed * heading[:, :, None]   # (n, c, k, 2)
+        t = np.maximum(0.0, -(r[:, None] * w).sum(-1) / np.maximum((w * w).sum(-1), 1e-12))
+        closest = np.linalg.norm(r[:, None] + w * t[..., None], axis=-1)
+        covered = (closest <= self.game.capture_radius) @ weights          # (n, c)
+        covered[:, 0] += 1e-9                                             # ties: the estimate's own aim
+        return candidates[np.arange(n), covered.argmax(1)]
 
 
 @dataclass
@@ -114,6 +183,10 @@ def make_baselines(params: BaselineParams, game: GameParams) -> list[Policy]:
         "bearing_full_speed": lambda: BearingFollowing("bearing_full_speed", game, full_speed=True),
         "intercept": lambda: InterceptPoint("intercept", game, full_speed=True),
         "pn": lambda: ProportionalNavigation("pn", game, full_speed=True, gain=params.pn_gain),
+        "intercept_radius": lambda: RadiusIntercept("intercept_radius", game, full_speed=True,
+                                                    margin=params.capture_margin),
+        "robust_intercept": lambda: RobustIntercept("robust_intercept", game, full_speed=True,
+                                                    margin=params.capture_margin, kappa=params.sigma_kappa),
     }
     return [makers[name]() for name in params.policies]
 

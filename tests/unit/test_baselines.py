@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from stages.params import BaselineParams, GameParams
-from stages.simulate.baselines import (BearingFollowing, InterceptPoint, ProportionalNavigation,
-                                       make_baselines)
+from stages.simulate.baselines import (BearingFollowing, InterceptPoint, ProportionalNavigation, RadiusIntercept,
+                                       RobustIntercept, intercept_time, make_baselines, sigma_points)
 from stages.simulate.dynamics import wrap_angle
 
 GAME = GameParams()
@@ -36,7 +36,7 @@ def random_obs(n: int, seed: int = 0) -> np.ndarray:
 
 def test_make_baselines_names_in_order():
     names = [p.name for p in make_baselines(BaselineParams(), GAME)]
-    assert names == ["bearing", "bearing_full_speed", "intercept", "pn"]
+    assert names == ["bearing", "bearing_full_speed", "intercept", "pn", "intercept_radius", "robust_intercept"]
     assert [p.name for p in make_baselines(BaselineParams(policies=("pn", "bearing")), GAME)] == ["pn", "bearing"]
     assert all(p.obs_kind == "full" for p in make_baselines(BaselineParams(), GAME))
     pn = make_baselines(BaselineParams(policies=("pn",), pn_gain=5.0), GAME)[0]
@@ -152,3 +152,77 @@ def test_pn_turns_toward_a_target_behind():
     assert a[0, 1] == pytest.approx(OMEGA_DT)
     a = pol.act(obs((-500.0, -10.0), (0.0, 0.0)))
     assert a[0, 1] == pytest.approx(-OMEGA_DT)
+
+
+# -- the radius-aware and the robust intercept ---------------------------------------------------
+def test_radius_law_with_no_margin_is_the_intercept_law():
+    o = random_obs(2000, seed=3)
+    np.testing.assert_allclose(RadiusIntercept("r", GAME, True, margin=0.0).aim(o),
+                               InterceptPoint("i", GAME, True).aim(o), atol=1e-9)
+
+
+def test_radius_law_aims_where_the_target_comes_within_reach():
+    # a target at (-300, 200) crossing at 4 m/s; the pursuer at the origin, top speed 2: the aim point
+    # r + v·t lies at vmax·t + R from the pursuer
+    law = RadiusIntercept("r", GAME, True, margin=0.9)
+    aim = law.aim(obs((-300.0, 200.0), (4.0, 0.0)))[0]
+    t = (200.0 / np.tan(aim) + 300.0) / 4.0
+    assert np.hypot(-300.0 + 4.0 * t, 200.0) == pytest.approx(2.0 * t + 45.0, rel=1e-6)
+    # within reach already: aim at the target itself
+    near = obs((30.0, 10.0), (5.0, 5.0))
+    assert law.aim(near)[0] == pytest.approx(np.arctan2(10.0, 30.0))
+    t_near = intercept_time(np.array([[30.0, 10.0]]), np.array([[5.0, 5.0]]), 2.0, 45.0)
+    assert t_near[0] == 0.0
+
+
+def test_sigma_points_are_filterpys_julier_points():
+    from filterpy.kalman import JulierSigmaPoints
+
+    rng = np.random.default_rng(4)
+    x = rng.normal(size=(5, 4)) * 100
+    A = rng.normal(size=(5, 4, 4))
+    P = A @ np.transpose(A, (0, 2, 1)) + 4 * np.eye(4)
+    points, weights = sigma_points(x, P, kappa=1.0)
+    julier = JulierSigmaPoints(4, kappa=1.0)
+    np.testing.assert_allclose(weights, julier.Wm)
+    for i in range(5):
+        # the same set of points (filterpy orders its +/- columns the same way)
+        np.testing.assert_allclose(points[i], julier.sigma_points(x[i], P[i]), rtol=1e-6, atol=1e-6)
+    np.testing.assert_allclose(np.einsum("k,nkd->nd", weights, points), x)      # the weighted mean is x
+
+
+def _with_cov(o: np.ndarray, P: np.ndarray) -> np.ndarray:
+    o = o.copy()
+    o[:, 4:14] = P[np.tril_indices(4)]
+    return o
+
+
+def test_robust_law_without_uncertainty_is_the_radius_aware_law():
+    o = random_obs(500, seed=5)
+    o[:, 4:14] = 0.0
+    np.testing.assert_allclose(RobustIntercept("x", GAME, True).aim(o), RadiusIntercept("r", GAME, True).aim(o))
+
+
+def test_robust_law_hedges_toward_the_heading_that_covers_more_hypotheses():
+    # a target at (300, 200) whose velocity (-2, 3) is uncertain (3 m/s at 1σ each way): no straight run
+    # at the mean's intercept point catches any sigma point, another candidate catches some, and the
+    # law takes it (the coverage recomputed here, independently of the law's own arithmetic)
+    P = np.diag([400.0, 400.0, 9.0, 9.0])
+    o = _with_cov(obs((300.0, 200.0), (-2.0, 3.0), pursuer_vel=(2.0, 0.0)), P)
+    law = RobustIntercept("x", GAME, True)
+    chosen = law.aim(o)[0]
+    points, weights = sigma_points(o[:, 0:4], P[None], law.kappa)
+
+    def covered(heading: float) -> float:
+        w = points[0, :, 2:] - GAME.pursuer_max_speed * np.array([np.cos(heading), np.sin(heading)])
+        r = points[0, :, :2] - o[0, 14:16]
+        t = np.maximum(0.0, -(r * w).sum(1) / (w * w).sum(1))
+        return float(((np.linalg.norm(r + w * t[:, None], axis=1) <= GAME.capture_radius) * weights).sum())
+
+    mean_aim = RadiusIntercept("r", GAME, True).aim(o)[0]
+    assert covered(mean_aim) == 0.0 and covered(chosen) > 0.0
+    assert abs(wrap_angle(chosen - mean_aim)) > 0.1
+    # where the mean's aim covers as much as any candidate, the law keeps it
+    P2 = np.diag([1.0, 1.0, 0.01, 64.0])
+    o2 = _with_cov(obs((400.0, 0.0), (0.0, 0.5)), P2)
+    assert law.aim(o2)[0] == pytest.approx(RadiusIntercept("r", GAME, True).aim(o2)[0])

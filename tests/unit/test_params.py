@@ -64,7 +64,8 @@ def test_default_params_yaml_loads():
     assert (p.pursuer_initial_speed_low, p.pursuer_initial_speed_high) == (0.0, g.pursuer_max_speed)
     assert p.n_test == 5000
     r = load_params(RecordPursuitParams, "record.pursuit", DEFAULT)
-    assert set(r.baselines.policies) == {"bearing", "bearing_full_speed", "intercept", "pn"}
+    assert set(r.baselines.policies) == {"bearing", "bearing_full_speed", "intercept", "pn", "intercept_radius",
+                                         "robust_intercept"}
     assert isinstance(r.speed_bins, tuple) and all(isinstance(v, float) for v in r.speed_bins)
 
 
@@ -82,7 +83,8 @@ def test_params_are_frozen_and_round_trip_through_to_dict():
     d = to_dict(p)
     assert d["game"]["max_steps"] == 9 and d["n_test"] == 7
     assert build(PursuitScenarioParams, d) == p
-    assert to_dict(BaselineParams())["policies"] == ["bearing", "bearing_full_speed", "intercept", "pn"]
+    assert to_dict(BaselineParams())["policies"] == ["bearing", "bearing_full_speed", "intercept", "pn", "intercept_radius",
+                                                     "robust_intercept"]
 
 
 def test_ints_are_accepted_for_floats_and_kept_as_floats(tmp_path, default_yaml):

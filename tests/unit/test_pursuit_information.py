@@ -1,10 +1,9 @@
 """scripts.pursuit_information: the true-state observation and the radius-aware intercept law."""
-import dataclasses
 
 import numpy as np
 import pytest
 
-from scripts.pursuit_information import RadiusIntercept, TruthGames, capture_share, observed_truthfully
+from scripts.pursuit_information import TruthGames, capture_share, observed_truthfully
 from stages.params import GameParams
 from stages.simulate import dynamics as dyn
 from stages.simulate import play
@@ -39,37 +38,6 @@ def test_truth_observation_differs_from_the_estimate(make_scenario):
     assert play.PursuitGames is not TruthGames
 
 
-def _observations(n=400, seed=0):
-    rng = np.random.default_rng(seed)
-    obs = np.zeros((n, FULL.dim))
-    obs[:, FULL.target] = np.c_[rng.uniform(-800, 800, (n, 2)), rng.uniform(-8, 8, (n, 2))]
-    obs[:, FULL.pursuer] = np.c_[rng.uniform(-50, 50, (n, 2)), rng.uniform(-2, 2, (n, 2))]
-    return obs
-
-
-def test_radius_law_with_no_margin_is_the_intercept_law():
-    game = GameParams()
-    radius = RadiusIntercept("r", game, True)
-    radius.margin = 0.0
-    obs = _observations()
-    np.testing.assert_allclose(radius.aim(obs), InterceptPoint("i", game, True).aim(obs), atol=1e-9)
-
-
-def test_radius_law_aims_where_the_target_comes_within_reach():
-    # a target crossing at 4 m/s from (0, 1000) heading +x; the pursuer at the origin, top speed 2:
-    # the aim point r + v t must lie at V t + R from the pursuer
-    game = dataclasses.replace(GameParams(), pursuer_max_speed=2.0, capture_radius=50.0)
-    law = RadiusIntercept("r", game, True)
-    obs = np.zeros((1, FULL.dim))
-    obs[0, FULL.target] = [-300.0, 200.0, 4.0, 0.0]
-    aim = law.aim(obs)[0]
-    R = law.margin * game.capture_radius
-    # solve for t along the target's path in the aim direction, then check the reach equation
-    r, v = np.array([-300.0, 200.0]), np.array([4.0, 0.0])
-    t = (200.0 / np.tan(aim) + 300.0) / 4.0
-    assert np.linalg.norm(r + v * t) == pytest.approx(2.0 * t + R, rel=1e-6)
-
-
 def test_capture_share_on_the_estimate_is_the_law_s_own(rollout_game, rollout_scenarios):
     law = InterceptPoint("intercept", rollout_game, True)
     games = play.play_games(law, rollout_scenarios, rollout_game, record_steps=False).games
@@ -92,7 +60,7 @@ def test_information_table_rows_and_paired_differences(rollout_game, rollout_sce
     from scripts.pursuit_information import information_table
 
     t = information_table({"s": rollout_scenarios}, rollout_game, 0.9, n_boot=50)
-    assert len(t) == 4 and set(t["observation"]) == {"estimate", "truth"}
+    assert len(t) == 5 and set(t["observation"]) == {"estimate", "truth"}
     ref = t[(t["law"] == "intercept") & (t["observation"] == "estimate")].iloc[0]
     assert ref["minus_intercept_estimate"] == 0.0 and ref["ci_low"] == ref["ci_high"] == 0.0
     for _, row in t.iterrows():

@@ -73,7 +73,7 @@ def test_a_hand_edited_headline_is_caught(tmp_path):
 
 def test_a_changed_metric_makes_the_pages_stale(tmp_path):
     root = _copy(tmp_path)
-    _edit_json(root, "record_pursuit", lambda d: d["captures"].update(ddpg_full=1200))
+    _edit_json(root, "record_pursuit", lambda d: d["captures"].update(intercept=1400))
     assert set(report.stale(root)) == {report.README, Path("docs/results/pursuit.md")}
 
 
