@@ -115,7 +115,19 @@ def sigma_points(x: np.ndarray, P: np.ndarray, kappa: float) -> tuple[np.ndarray
     x ± the columns of √((n + κ)·P) (Cholesky), weights κ/(n + κ) and 1/(2(n + κ)). Vectorised over
     games (filterpy's ``JulierSigmaPoints`` makes the same points one state at a time)."""
     n = x.shape[1]
-    root = np.linalg.cholesky((n + kappa) * P + 1e-9 * np.eye(n))
+    scaled = (n + kappa) * P
+    try:
+        root = np.linalg.cholesky(scaled + 1e-9 * np.eye(n))
+    except np.linalg.LinAlgError:
+        # a covariance that rounding left a hair short of positive definite: those games take the
+        # symmetric root of its clipped eigen-decomposition (any root gives valid sigma points)
+        root = np.empty_like(scaled)
+        for i, m in enumerate(scaled):
+            try:
+                root[i] = np.linalg.cholesky(m + 1e-9 * np.eye(n))
+            except np.linalg.LinAlgError:
+                w, v = np.linalg.eigh(0.5 * (m + m.T))
+                root[i] = v * np.sqrt(np.maximum(w, 0.0))
     cols = np.transpose(root, (0, 2, 1))                      # row i: the i-th column of the root
     points = np.concatenate([x[:, None], x[:, None] + cols, x[:, None] - cols], axis=1)
     weights = np.r_[kappa / (n + kappa), np.full(2 * n, 0.5 / (n + kappa))]

@@ -226,3 +226,15 @@ def test_robust_law_hedges_toward_the_heading_that_covers_more_hypotheses():
     P2 = np.diag([1.0, 1.0, 0.01, 64.0])
     o2 = _with_cov(obs((400.0, 0.0), (0.0, 0.5)), P2)
     assert law.aim(o2)[0] == pytest.approx(RadiusIntercept("r", GAME, True).aim(o2)[0])
+
+
+def test_sigma_points_survive_a_covariance_rounding_left_indefinite():
+    good = np.diag([2500.0, 2500.0, 9.0, 9.0])
+    bad = np.diag([2500.0, 2500.0, 9.0, -1e-6])                # a hair below positive semi-definite
+    x = np.zeros((2, 4))
+    points, weights = sigma_points(x, np.stack([good, bad]), kappa=1.0)
+    assert np.isfinite(points).all()
+    np.testing.assert_allclose(points[0], sigma_points(x[:1], good[None], 1.0)[0][0])   # the good one untouched
+    np.testing.assert_allclose(points[1, :, 3], 0.0, atol=1e-9)                         # no spread where none is
+    o = _with_cov(obs((300.0, 200.0), (-2.0, 3.0)), bad)
+    assert np.isfinite(RobustIntercept("x", GAME, True).aim(o)).all()
