@@ -24,7 +24,7 @@ import numpy as np
 import pandas as pd
 
 from stages import artifacts
-from stages.params import GameParams, TrainPursuitParams, load_params
+from stages.params import GameParams, ParamsError, TrainPursuitParams, load_params
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 from stages.train.ddpg import VARIANT_OBS, capture_rate, make_law, split_validation, train_ddpg
 from stages.train.jobs import EXECUTORS, run_jobs
@@ -74,6 +74,9 @@ LEVERS: dict[str, dict] = {
     # the critic alone for the first 20k learning steps (Silver et al. 2018's burn-in), with the small bound
     "residual_60k_bound_0.25_burn_in": {"total_timesteps": 60000, "curriculum_steps": 30000,
                                         "residual.bound": 0.25, "residual.critic_burn_in": 20000},
+    # the budget lever on the robust law: four times the default steps (the curriculum unchanged), two seeds
+    "residual_240k": {"total_timesteps": 240000},
+    "residual_240k_seed_1": {"total_timesteps": 240000, "seed": 1},
 }
 
 
@@ -87,6 +90,17 @@ def with_lever(base: TrainPursuitParams, changes: dict) -> TrainPursuitParams:
             nested.setdefault(section, {})[field] = value
     return dataclasses.replace(base, **flat, **{k: dataclasses.replace(getattr(base, k), **v)
                                                 for k, v in nested.items()})
+
+
+def check_levers(names: list[str], base: TrainPursuitParams) -> None:
+    """Build every named lever's params before any run starts: an invalid one (say, a seed that is also
+    one of ``extra_seeds``) is a ParamsError naming the lever, not a failure minutes into a sweep
+    that takes the finished runs down with it."""
+    for name in names:
+        try:
+            with_lever(base, LEVERS[name])
+        except ParamsError as exc:
+            raise ParamsError(f"lever {name!r} ({LEVERS[name]}): {exc}") from None
 
 
 def run(name: str, game: GameParams, base: TrainPursuitParams, scenarios: dict, variant: str = "full",
@@ -135,6 +149,7 @@ def main() -> None:
     scenarios = {k: np.asarray(v) for k, v in
                  artifacts.read("simulate/pursuit_train", SCENARIO_SCHEMA).to_pydict().items()}
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
+    check_levers(names, base)
 
     def show(_: int, row: dict) -> None:
         print({k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items() if k != "curve"}, flush=True)
