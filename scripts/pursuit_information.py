@@ -20,15 +20,13 @@ the training games: no law is fitted on any); the test games are not played.
 
     python scripts/pursuit_information.py [--out plots/checks/pursuit_information.csv]
 
-The true-state observation is built here (:class:`TruthGames`) rather than in the simulator, so the
-pursuit stages' code, and with it their locks, are untouched.
+The true-state observation is a subclass of the batched games here (:class:`TruthGames`, played
+through ``play_games(games_class=...)``): the simulator itself observes the estimate only.
 """
 from __future__ import annotations
 
 import argparse
-from contextlib import contextmanager
 from pathlib import Path
-from unittest import mock
 
 import numpy as np
 import pandas as pd
@@ -37,7 +35,7 @@ from stages import artifacts, bootstrap
 from stages.params import GameParams, TrainPursuitParams, load_params
 from stages.simulate import dynamics as dyn
 from stages.simulate import play
-from stages.simulate.baselines import InterceptPoint, RadiusIntercept, RobustIntercept
+from stages.simulate.baselines import InterceptPoint, RobustIntercept
 from stages.simulate.games import OBS_LAYOUT, PursuitGames
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 from stages.train.ddpg import split_validation
@@ -61,20 +59,10 @@ class TruthGames(PursuitGames):
         return out
 
 
-@contextmanager
-def observed_truthfully():
-    """``play.play_games`` on :class:`TruthGames` for the duration."""
-    with mock.patch.object(play, "PursuitGames", TruthGames):
-        yield
-
-
 def captures(law, scenarios: dict, game: GameParams, truth: bool) -> np.ndarray:
     """Per scenario (in order), whether ``law`` captured, on the truth or on the estimate."""
-    if truth:
-        with observed_truthfully():
-            games = play.play_games(law, scenarios, game, record_steps=False).games
-    else:
-        games = play.play_games(law, scenarios, game, record_steps=False).games
+    games = play.play_games(law, scenarios, game, record_steps=False,
+                            games_class=TruthGames if truth else PursuitGames).games
     return (games["outcome"] == dyn.OUTCOMES[dyn.WIN]).to_numpy()
 
 
@@ -87,7 +75,7 @@ def information_table(scenario_sets: dict[str, dict], game: GameParams, radius_s
     """One row per (set, law, observation): the capture share, its difference to the intercept law on
     the estimate (what the agents are measured against) with a 95 % bootstrap interval paired by game,
     and the set's capturable bound."""
-    laws = [InterceptPoint("intercept", game, True), RadiusIntercept("intercept_radius", game, True, margin=radius_share),
+    laws = [InterceptPoint("intercept", game, True), InterceptPoint("intercept_radius", game, True, margin=radius_share),
             RobustIntercept("robust_intercept", game, True, margin=radius_share)]
     rows = []
     for name, sc in scenario_sets.items():

@@ -521,14 +521,21 @@ def familiarity_regions(src: Sources) -> str:
     return md(["reference regions", "choose objective (cross-fitted, its channels)", ""], rows)
 
 
+WINDOW_TASKS = ("test_vs_holdout", "test_other_ground_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout")
+
+
+def window_sizes(win) -> list[str]:
+    """The window report's ``n<N>`` keys, shortest window first."""
+    return sorted((k for k in win if re.fullmatch(r"n\d+", k)), key=lambda k: int(k[1:]))
+
+
 @table("familiarity_window")
 def familiarity_window(src: Sources) -> str:
     win = src.metrics("encode_obstacles")["familiarity_window"]
-    tasks = ("test_vs_holdout", "test_other_ground_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout")
     rows = [[key[1:]] + [f"{f3(win[key][t]['mean'])} / {f3(win[key][t]['ks'])}" if t in win[key] else DASH
-                         for t in tasks]
-            for key in sorted((k for k in win if re.fullmatch(r"n\d+", k)), key=lambda k: int(k[1:]))]
-    out = md(["first N frames of a path"] + [f"{t} (mean / KS)" for t in tasks], rows)
+                         for t in WINDOW_TASKS]
+            for key in window_sizes(win)]
+    out = md(["first N frames of a path"] + [f"{t} (mean / KS)" for t in WINDOW_TASKS], rows)
     chosen = win.get("aggregate", {"chosen": "mean"})
     if chosen.get("choose_auroc"):
         out += (f"\n\nChosen on the choose roles (calibrate paths' first {chosen['frames']} frames against the "
@@ -551,11 +558,10 @@ def familiarity_window(src: Sources) -> str:
 @table("familiarity_window_baselines")
 def familiarity_window_baselines(src: Sources) -> str:
     win = src.metrics("encode_obstacles")["familiarity_window"]
-    tasks = ("test_vs_holdout", "test_other_ground_vs_holdout", "test_own_ground_vs_holdout", "fault_vs_holdout")
-    keys = sorted((k for k in win if re.fullmatch(r"n\d+", k)), key=lambda k: int(k[1:]))
     rows = [[key[1:]] + [f"{f3(win[key][t]['ks_softmax'])} / {f3(win[key][t]['mmd_topics'])} / {f3(win[key][t]['auroc'])}"
-                         if "ks_softmax" in win[key].get(t, {}) else DASH for t in tasks] for key in keys]
-    return md(["first N frames of a path"] + [f"{t} (KS softmax / MMD topics / ours)" for t in tasks], rows)
+                         if "ks_softmax" in win[key].get(t, {}) else DASH for t in WINDOW_TASKS]
+            for key in window_sizes(win)]
+    return md(["first N frames of a path"] + [f"{t} (KS softmax / MMD topics / ours)" for t in WINDOW_TASKS], rows)
 
 
 @table("unseen_shifts")

@@ -238,7 +238,8 @@ def window_baselines(meta: pd.DataFrame, p_blocked: np.ndarray, topics: np.ndarr
     cal = paths.sets["calibrate"]
     if not cal.any():
         return {}
-    ref_p, ref_t = np.asarray(p_blocked, np.float64)[cal], np.asarray(topics, np.float64)[cal]
+    p_blocked, topics = np.asarray(p_blocked, np.float64), np.asarray(topics, np.float64)
+    ref_p, ref_t = p_blocked[cal], topics[cal]
     gamma = window.rbf_gamma(ref_t)
     yy = window.kernel_within(ref_t, gamma)
 

@@ -14,7 +14,7 @@ import numpy as np
 from stages.params import BaselineParams, GameParams
 from stages.simulate.dynamics import max_turn, wrap_angle
 from stages.simulate.games import OBS_LAYOUT, ObsKind
-from stages.simulate.tracker import TRIL
+from stages.simulate.tracker import covariance_from_tril
 from stages.simulate.play import Policy
 
 _FULL = OBS_LAYOUT["full"]
@@ -79,29 +79,26 @@ def intercept_time(r: np.ndarray, v: np.ndarray, speed: float, reach: float = 0.
     t_hit = roots.min(1)
     if reach > 0:
         t_hit = np.where(c <= 0, 0.0, t_hit)                  # already within reach: aim at it now
-    vv = np.maximum((v * v).sum(1), 1e-12)
-    t_closest = np.maximum(0.0, -(r * v).sum(1) / vv)
-    return np.where(np.isfinite(t_hit), t_hit, t_closest)
+    return np.where(np.isfinite(t_hit), t_hit, closest_approach_time(r, v))
 
 
-class InterceptPoint(_HeadingLaw):
-    """Predicted-intercept-point guidance at top speed: aim where a straight run at vmax meets the
-    estimated target on its straight line; where no such point exists (the target outruns the
-    pursuer), aim at the target's point of closest approach to the pursuer."""
-
-    def aim(self, obs: np.ndarray) -> np.ndarray:
-        r, v, _, _ = _geometry(obs)
-        aim = r + v * intercept_time(r, v, self.game.pursuer_max_speed)[:, None]
-        return np.arctan2(aim[:, 1], aim[:, 0])
+def closest_approach_time(r: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """When a point at relative position r moving at relative velocity w comes closest to the origin
+    (t ≥ 0; over the last axis, any leading shape)."""
+    return np.maximum(0.0, -(r * w).sum(-1) / np.maximum((w * w).sum(-1), 1e-12))
 
 
 @dataclass
-class RadiusIntercept(_HeadingLaw):
-    """Intercept guidance that counts the capture radius: aim at the target's position at the earliest
-    t with |r + v·t| = vmax·t + R, R = ``margin`` × the capture radius (the plain law solves R = 0,
-    and spends the last R metres' time reaching the target's centre)."""
+class InterceptPoint(_HeadingLaw):
+    """Predicted-intercept-point guidance at top speed: aim where a straight run at vmax meets the
+    estimated target on its straight line; where no such point exists (the target outruns the
+    pursuer), aim at the target's point of closest approach to the pursuer.
 
-    margin: float = 0.9
+    ``margin`` > 0 counts the capture radius (``intercept_radius``): aim at the target's position at
+    the earliest t with |r + v·t| = vmax·t + R, R = ``margin`` × the capture radius; the plain law
+    (0) spends the last R metres' time reaching the target's centre."""
+
+    margin: float = 0.0
 
     def aim(self, obs: np.ndarray) -> np.ndarray:
         r, v, _, _ = _geometry(obs)
@@ -135,12 +132,12 @@ def sigma_points(x: np.ndarray, P: np.ndarray, kappa: float) -> tuple[np.ndarray
 
 
 @dataclass
-class RobustIntercept(_HeadingLaw):
+class RobustIntercept(InterceptPoint):
     """Intercept guidance that hedges over the estimate's uncertainty. The candidate headings are the
-    radius-aware intercept aims (:class:`RadiusIntercept`) of the Kalman estimate and of each of its
-    sigma points (:func:`sigma_points` of the target estimate and its covariance); the law takes the
-    candidate under which the most sigma-point weight would be captured by a straight run at top speed
-    (closest approach within the capture radius), the estimate's own aim on ties. Certainty
+    radius-aware intercept aims (:class:`InterceptPoint` with ``margin``) of the Kalman estimate and of
+    each of its sigma points (:func:`sigma_points` of the target estimate and its covariance); the law
+    takes the candidate under which the most sigma-point weight would be captured by a straight run at
+    top speed (closest approach within the capture radius), the estimate's own aim on ties. Certainty
     equivalence aims at the mean target alone; a target whose velocity is still uncertain may be
     caught by a heading that covers more of what it could be doing."""
 
@@ -149,22 +146,17 @@ class RobustIntercept(_HeadingLaw):
 
     def aim(self, obs: np.ndarray) -> np.ndarray:
         n = len(obs)
-        aimer = RadiusIntercept(self.name, self.game, self.full_speed, margin=self.margin)
-        P = np.zeros((n, 4, 4))
-        P[:, TRIL[0], TRIL[1]] = obs[:, _FULL.cov]
-        P = P + np.transpose(np.tril(P, -1), (0, 2, 1))       # the upper triangle from the lower
-        points, weights = sigma_points(obs[:, _FULL.target], P, self.kappa)
+        points, weights = sigma_points(obs[:, _FULL.target], covariance_from_tril(obs[:, _FULL.cov]), self.kappa)
         k = points.shape[1]
         hypotheses = np.repeat(obs, k, axis=0)
         hypotheses[:, _FULL.target] = points.reshape(-1, 4)
-        candidates = np.c_[aimer.aim(obs), aimer.aim(hypotheses).reshape(n, k)]
-        r = points[..., :2] - obs[:, None, _FULL.pursuer][..., :2]        # (n, k, 2)
-        heading = np.stack([np.cos(candidates), np.sin(candidates)], -1)  # (n, c, 2)
+        candidates = np.c_[super().aim(obs), super().aim(hypotheses).reshape(n, k)]
+        r = (points[..., :2] - obs[:, None, _FULL.pursuer][..., :2])[:, None]        # (n, 1, k, 2)
+        heading = np.stack([np.cos(candidates), np.sin(candidates)], -1)              # (n, c, 2)
         w = points[:, None, :, 2:] - self.game.pursuer_max_speed * heading[:, :, None]   # (n, c, k, 2)
-        t = np.maximum(0.0, -(r[:, None] * w).sum(-1) / np.maximum((w * w).sum(-1), 1e-12))
-        closest = np.linalg.norm(r[:, None] + w * t[..., None], axis=-1)
-        covered = (closest <= self.game.capture_radius) @ weights          # (n, c)
-        covered[:, 0] += 1e-9                                             # ties: the estimate's own aim
+        closest = np.linalg.norm(r + w * closest_approach_time(r, w)[..., None], axis=-1)
+        covered = (closest <= self.game.capture_radius) @ weights                     # (n, c)
+        covered[:, 0] += 1e-9                                                         # ties: the estimate's own aim
         return candidates[np.arange(n), covered.argmax(1)]
 
 
@@ -195,8 +187,8 @@ def make_baselines(params: BaselineParams, game: GameParams) -> list[Policy]:
         "bearing_full_speed": lambda: BearingFollowing("bearing_full_speed", game, full_speed=True),
         "intercept": lambda: InterceptPoint("intercept", game, full_speed=True),
         "pn": lambda: ProportionalNavigation("pn", game, full_speed=True, gain=params.pn_gain),
-        "intercept_radius": lambda: RadiusIntercept("intercept_radius", game, full_speed=True,
-                                                    margin=params.capture_margin),
+        "intercept_radius": lambda: InterceptPoint("intercept_radius", game, full_speed=True,
+                                                   margin=params.capture_margin),
         "robust_intercept": lambda: RobustIntercept("robust_intercept", game, full_speed=True,
                                                     margin=params.capture_margin, kappa=params.sigma_kappa),
     }

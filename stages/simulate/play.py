@@ -58,17 +58,19 @@ def _concat_sorted(parts: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
 def play_games(policy: Policy, scenarios: dict[str, np.ndarray], game: GameParams, *,
                record_steps: bool = True, batch_size: int = 5000,
                observer: StepObserver | None = None,
-               progress: Callable[[int], None] | None = None) -> Rollout:
+               progress: Callable[[int], None] | None = None,
+               games_class: type[PursuitGames] = PursuitGames) -> Rollout:
     """Play ``policy`` on every scenario, ``batch_size`` games at a time.
 
     Returns the games frame and, if ``record_steps``, the step columns of each batch.
-    ``observer`` sees every decision (e.g. to record activations).
+    ``observer`` sees every decision (e.g. to record activations). ``games_class``: the batched games
+    played (a subclass may observe otherwise, e.g. the true state in scripts/pursuit_information.py).
     """
     n = len(scenarios["seed"])
     game_frames, step_batches = [], []
     for lo in range(0, n, batch_size):
         chunk = {k: np.asarray(v)[lo:lo + batch_size] for k, v in scenarios.items()}
-        games = PursuitGames(chunk, game)
+        games = games_class(chunk, game)
         ids = np.asarray(chunk["game_id"])
         parts = []
         while games.n_live:

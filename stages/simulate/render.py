@@ -12,14 +12,12 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Circle, Ellipse  # noqa: E402
 
 from stages.params import GameParams  # noqa: E402
-from stages.simulate.tracker import TRIL  # noqa: E402
+from stages.simulate.tracker import covariance_from_tril  # noqa: E402
 
 
 def position_covariance(cov_tril: np.ndarray) -> np.ndarray:
     """The 2×2 position block from the 10 lower-triangular covariance entries."""
-    P = np.zeros((4, 4))
-    P[TRIL] = cov_tril
-    return (P + P.T - np.diag(np.diag(P)))[:2, :2]
+    return covariance_from_tril(np.asarray(cov_tril, np.float64)[None])[0, :2, :2]
 
 
 def covariance_ellipse(center: np.ndarray, P2: np.ndarray, n_sigma: float = 2.0, **kw: Any) -> Ellipse:

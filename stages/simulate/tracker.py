@@ -93,3 +93,11 @@ class BatchTracker:
 def covariance_tril(P: np.ndarray) -> np.ndarray:
     """The 10 lower-triangular entries of each 4×4 covariance (N, 10)."""
     return P[:, TRIL[0], TRIL[1]]
+
+
+def covariance_from_tril(tril: np.ndarray) -> np.ndarray:
+    """Each 4×4 covariance (N, 4, 4) from its 10 lower-triangular entries (N, 10): the inverse of
+    :func:`covariance_tril`."""
+    P = np.zeros((len(tril), 4, 4))
+    P[:, TRIL[0], TRIL[1]] = tril
+    return P + np.transpose(np.tril(P, -1), (0, 2, 1))      # the upper triangle from the lower

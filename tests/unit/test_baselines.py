@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from stages.params import BaselineParams, GameParams
-from stages.simulate.baselines import (BearingFollowing, InterceptPoint, ProportionalNavigation, RadiusIntercept,
+from stages.simulate.baselines import (BearingFollowing, InterceptPoint, ProportionalNavigation,
                                        RobustIntercept, intercept_time, make_baselines, sigma_points)
 from stages.simulate.dynamics import wrap_angle
 
@@ -157,14 +157,14 @@ def test_pn_turns_toward_a_target_behind():
 # -- the radius-aware and the robust intercept ---------------------------------------------------
 def test_radius_law_with_no_margin_is_the_intercept_law():
     o = random_obs(2000, seed=3)
-    np.testing.assert_allclose(RadiusIntercept("r", GAME, True, margin=0.0).aim(o),
+    np.testing.assert_allclose(InterceptPoint("r", GAME, True, margin=0.0).aim(o),
                                InterceptPoint("i", GAME, True).aim(o), atol=1e-9)
 
 
 def test_radius_law_aims_where_the_target_comes_within_reach():
     # a target at (-300, 200) crossing at 4 m/s; the pursuer at the origin, top speed 2: the aim point
     # r + v·t lies at vmax·t + R from the pursuer
-    law = RadiusIntercept("r", GAME, True, margin=0.9)
+    law = InterceptPoint("r", GAME, True, margin=0.9)
     aim = law.aim(obs((-300.0, 200.0), (4.0, 0.0)))[0]
     t = (200.0 / np.tan(aim) + 300.0) / 4.0
     assert np.hypot(-300.0 + 4.0 * t, 200.0) == pytest.approx(2.0 * t + 45.0, rel=1e-6)
@@ -200,7 +200,7 @@ def _with_cov(o: np.ndarray, P: np.ndarray) -> np.ndarray:
 def test_robust_law_without_uncertainty_is_the_radius_aware_law():
     o = random_obs(500, seed=5)
     o[:, 4:14] = 0.0
-    np.testing.assert_allclose(RobustIntercept("x", GAME, True).aim(o), RadiusIntercept("r", GAME, True).aim(o))
+    np.testing.assert_allclose(RobustIntercept("x", GAME, True).aim(o), InterceptPoint("r", GAME, True, margin=0.9).aim(o))
 
 
 def test_robust_law_hedges_toward_the_heading_that_covers_more_hypotheses():
@@ -219,13 +219,13 @@ def test_robust_law_hedges_toward_the_heading_that_covers_more_hypotheses():
         t = np.maximum(0.0, -(r * w).sum(1) / (w * w).sum(1))
         return float(((np.linalg.norm(r + w * t[:, None], axis=1) <= GAME.capture_radius) * weights).sum())
 
-    mean_aim = RadiusIntercept("r", GAME, True).aim(o)[0]
+    mean_aim = InterceptPoint("r", GAME, True, margin=0.9).aim(o)[0]
     assert covered(mean_aim) == 0.0 and covered(chosen) > 0.0
     assert abs(wrap_angle(chosen - mean_aim)) > 0.1
     # where the mean's aim covers as much as any candidate, the law keeps it
     P2 = np.diag([1.0, 1.0, 0.01, 64.0])
     o2 = _with_cov(obs((400.0, 0.0), (0.0, 0.5)), P2)
-    assert law.aim(o2)[0] == pytest.approx(RadiusIntercept("r", GAME, True).aim(o2)[0])
+    assert law.aim(o2)[0] == pytest.approx(InterceptPoint("r", GAME, True, margin=0.9).aim(o2)[0])
 
 
 def test_sigma_points_survive_a_covariance_rounding_left_indefinite():

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from scripts.pursuit_information import TruthGames, capture_share, observed_truthfully
+from scripts.pursuit_information import TruthGames, capture_share
 from stages.params import GameParams
 from stages.simulate import dynamics as dyn
 from stages.simulate import play
@@ -33,9 +33,17 @@ def test_truth_observation_differs_from_the_estimate(make_scenario):
     s = make_scenario(game, target=(600.0, 100.0), target_heading=1.0, target_speed=5.0)
     est = play.PursuitGames(s, game).observe()
     assert np.abs(TruthGames(s, game).observe()[:, FULL.target] - est[:, FULL.target]).max() > 1.0
-    with observed_truthfully():
-        assert play.PursuitGames is TruthGames
-    assert play.PursuitGames is not TruthGames
+    # play_games observes through the games class it is given, the estimate by default
+    seen = {}
+
+    def observer(ids, steps, obs, act):
+        seen.setdefault("first", obs[0, FULL.target].copy())
+
+    law = InterceptPoint("intercept", game, True)
+    play.play_games(law, s, game, record_steps=False, observer=observer, games_class=TruthGames)
+    np.testing.assert_array_equal(seen.pop("first"), TruthGames(s, game).q[0])
+    play.play_games(law, s, game, record_steps=False, observer=observer)
+    np.testing.assert_array_equal(seen["first"], est[0, FULL.target])
 
 
 def test_capture_share_on_the_estimate_is_the_law_s_own(rollout_game, rollout_scenarios):
@@ -51,8 +59,7 @@ def test_on_the_truth_the_law_runs_straight_to_a_standing_target(make_scenario):
     s = make_scenario(game, target=(700.0, 0.0), pursuer_speed=2.0)
     law = InterceptPoint("intercept", game, True)
     assert capture_share(law, s, game, truth=True) == 1.0
-    with observed_truthfully():
-        games = play.play_games(law, s, game, record_steps=False).games
+    games = play.play_games(law, s, game, record_steps=False, games_class=TruthGames).games
     assert games["steps"].iloc[0] <= s["capture_time_bound"][0] / game.dt + 1
 
 

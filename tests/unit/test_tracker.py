@@ -9,7 +9,8 @@ import pytest
 from stages.params import GameParams
 from stages.simulate import dynamics as dyn
 from stages.simulate.consistency import coast, nees, track_consistency
-from stages.simulate.tracker import TRIL, BatchTracker, covariance_tril, initial_track, make_filter
+from stages.simulate.tracker import (TRIL, BatchTracker, covariance_from_tril, covariance_tril, initial_track,
+                                     make_filter)
 
 
 def _random_spd(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -190,3 +191,13 @@ def test_measured_range_covariance_is_overconfident(nees_scenarios):
     assert all(row["mean_nees"] > row["band_high"] for row in res["steps"].values())
     fixed = track_consistency(coast, nees_scenarios, _consistent_game(), steps=(100,))
     assert res["steps"]["100"]["mean_nees"] > fixed["steps"]["100"]["mean_nees"] + 0.3
+
+
+def test_covariance_from_tril_inverts_covariance_tril():
+    rng = np.random.default_rng(0)
+    A = rng.normal(size=(5, 4, 4))
+    P = A @ np.transpose(A, (0, 2, 1))
+    back = covariance_from_tril(covariance_tril(P))
+    np.testing.assert_array_equal(back, np.transpose(back, (0, 2, 1)))      # symmetric exactly
+    np.testing.assert_array_equal(covariance_tril(back), covariance_tril(P))
+    np.testing.assert_allclose(back, P, rtol=0, atol=1e-12)
