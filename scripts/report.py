@@ -700,18 +700,38 @@ FAULT_MODE_TARGET = 0.95                    # issue 20: every fault mode, per fr
 @table("familiarity_targets")
 def familiarity_targets(src: Sources) -> str:
     e = src.metrics("encode_obstacles")
+    iv = src.csv("plots/checks/familiarity_intervals.csv", ("task", "over", "frames", "ci_low", "ci_high"))
+
+    def interval(task: str, frames: int | None) -> str:
+        r = iv[(iv["task"] == task) & (iv["over"] == ("frame" if frames is None else "window"))]
+        r = r[r["frames"].isna()] if frames is None else r[r["frames"] == frames]
+        return f"[{r['ci_low'].iloc[0]:.3f}, {r['ci_high'].iloc[0]:.3f}]" if len(r) else DASH
+
     rows = []
     for label, (section, key), target in FAMILIARITY_TARGETS:
-        v = e[section][key]["familiarity"]["auroc"] if section == "familiarity" else e[section][key][
-            "test_vs_holdout"]["auroc"]
-        rows.append([label, f3(v), f"≥ {target:.2f}", "met" if v >= target else "missed"])
+        if section == "familiarity":
+            v, where = e[section][key]["familiarity"]["auroc"], interval(key, None)
+        else:
+            v, where = e[section][key]["test_vs_holdout"]["auroc"], interval("test_vs_holdout", int(key[1:]))
+        rows.append([label, f3(v), where, f"≥ {target:.2f}", "met" if v >= target else "missed"])
     modes = {k[len("fault_"):-len("_vs_holdout")]: d["familiarity"]["auroc"] for k, d in e["familiarity"].items()
              if re.fullmatch(r"fault_[a-z]+_vs_holdout", k)}
     if modes:
         worst = min(modes, key=modes.get)
         rows.append([f"each fault mode vs holdout, per frame (the worst: {worst})", f3(modes[worst]),
-                     f"≥ {FAULT_MODE_TARGET:.2f}", "met" if modes[worst] >= FAULT_MODE_TARGET else "missed"])
-    return md(["AUROC", "measured", "target", ""], rows)
+                     interval(f"fault_{worst}_vs_holdout", None), f"≥ {FAULT_MODE_TARGET:.2f}",
+                     "met" if modes[worst] >= FAULT_MODE_TARGET else "missed"])
+    return md(["AUROC", "measured", "95 % over paths", "target", ""], rows)
+
+
+@table("familiarity_window_intervals")
+def familiarity_window_intervals(src: Sources) -> str:
+    iv = src.csv("plots/checks/familiarity_intervals.csv", ("task", "over", "frames", "auroc", "ci_low", "ci_high",
+                                                            "paths_in", "paths_out"))
+    w = iv[iv["over"] == "window"].sort_values(["task", "frames"], kind="stable")
+    rows = [[r.task, n(r.frames), f3(r.auroc), f"[{r.ci_low:.3f}, {r.ci_high:.3f}]", f"{n(r.paths_in)} / {n(r.paths_out)}"]
+            for r in w.itertuples()]
+    return md(["task (vs holdout paths)", "first N frames", "AUROC", "95 % over paths", "paths in / out"], rows)
 
 
 # ---- predictors_and_analyzer.md -----------------------------------------------------------------
@@ -933,6 +953,20 @@ def analyzer_targets(src: Sources) -> str:
             ["in-distribution frames passed", pct(cov), f"≥ {pct(ANALYZER_COVERAGE_TARGET, 0)}",
              "met" if cov >= ANALYZER_COVERAGE_TARGET else "missed"]]
     return md(["analyzer (triage scenario)", "measured", "target", ""], rows)
+
+
+@table("triage_frontier")
+def triage_frontier(src: Sources) -> str:
+    t = src.csv("plots/checks/triage_frontier.csv", ("role", "score", "target_coverage", "target_accuracy",
+                                                    "accuracy_at_coverage", "accuracy_ci_low", "accuracy_ci_high",
+                                                    "coverage_at_accuracy", "coverage_ci_low", "coverage_ci_high",
+                                                    "ltt_passed_share"))
+    cov, acc = pct(t["target_coverage"].iloc[0], 0), pct(t["target_accuracy"].iloc[0], 0)
+    rows = [[r.role, r.score, f"{pct(r.accuracy_at_coverage)} [{pct(r.accuracy_ci_low)}, {pct(r.accuracy_ci_high)}]",
+             f"{pct(r.coverage_at_accuracy)} [{pct(r.coverage_ci_low)}, {pct(r.coverage_ci_high)}]",
+             DASH if missing(r.ltt_passed_share) else pct(r.ltt_passed_share)] for r in t.itertuples()]
+    return md(["role", "score", f"passed accuracy at {cov} passed [95 %]", f"most passed at ≥ {acc} accuracy [95 %]",
+               "Learn-then-Test certifies"], rows)
 
 
 # ---- pursuit_competency.md ----------------------------------------------------------------------
