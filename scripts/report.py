@@ -666,6 +666,22 @@ def failure_signals(src: Sources) -> str:
                "minus msp [95 %]"], rows)
 
 
+@table("failure_ceiling")
+def failure_ceiling(src: Sources) -> str:
+    t = src.csv("plots/checks/failure_ceiling.csv", ("score", "frames", "errors", "auroc", "minus_msp", "ci_low",
+                                                    "ci_high"))
+    rows = [[r["score"], f3(r["auroc"]), DASH if r["score"] == "msp" else
+             ci({"mean": r["minus_msp"], "ci_low": r["ci_low"], "ci_high": r["ci_high"]})] for _, r in t.iterrows()]
+    return md(["test world, right vs wrong, by", "failure AUROC", "minus msp [95 %]"], rows)
+
+
+@table("failure_ceiling_properties")
+def failure_ceiling_properties(src: Sources) -> str:
+    t = src.csv("plots/checks/failure_ceiling_properties.csv", ("property", "holdout", "shift", "test"))
+    return md(["property", "holdout", "shift world", "test world"],
+              [[r["property"], pct(r["holdout"]), pct(r["shift"]), pct(r["test"])] for _, r in t.iterrows()])
+
+
 @table("online_latency")
 def online_latency(src: Sources) -> str:
     t = src.csv("plots/benchmarks/online_latency.csv", ("component", "label", "stored", "p50_ms", "p99_ms"))
