@@ -18,7 +18,8 @@ calibrate. This script separates the two things that can stop it, on the train-w
 Scores (higher = more likely right), as ``data/predict/obstacle_assessments.parquet`` stores them:
 the analyzer's ``expected_accuracy`` (its calibration map was fitted on calibrate, so there it is
 in-sample for the map; the analyzer's own certificate, on the out-of-fold score, is
-``analyzer.learn_then_test`` in ``metrics/predict_obstacles.json``), the softmax response ``msp``,
+``analyzer.learn_then_test`` in ``metrics/predict_obstacles.json``, a share of the familiar frames
+where this script's shares are of all the role's frames), the softmax response ``msp``,
 ``confidnet`` and the deep-KNN familiarity ``knn``. Writes plots/checks/triage_frontier.csv.
 
     python -m scripts.triage_frontier [--coverage 0.7] [--boot 1000]
