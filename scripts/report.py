@@ -670,6 +670,10 @@ def failure_signals(src: Sources) -> str:
 def failure_ceiling(src: Sources) -> str:
     t = src.csv("plots/checks/failure_ceiling.csv", ("score", "frames", "errors", "auroc", "minus_msp", "ci_low",
                                                     "ci_high"))
+    msp, committed = t.loc[t["score"] == "msp", "auroc"], src.metrics("predict_obstacles")["performance"]["test"]["msp"]["auroc"]
+    if len(msp) != 1 or round(float(msp.iloc[0]), 4) != round(float(committed), 4):
+        raise ReportError(f"plots/checks/failure_ceiling.csv: its msp AUROC is not the metrics' {committed}: rerun "
+                          "`python -m scripts.failure_ceiling`")
     rows = [[r["score"], f3(r["auroc"]), DASH if r["score"] == "msp" else
              ci({"mean": r["minus_msp"], "ci_low": r["ci_low"], "ci_high": r["ci_high"]})] for _, r in t.iterrows()]
     return md(["test world, right vs wrong, by", "failure AUROC", "minus msp [95 %]"], rows)
@@ -718,24 +722,31 @@ def familiarity_targets(src: Sources) -> str:
     e = src.metrics("encode_obstacles")
     iv = src.csv("plots/checks/familiarity_intervals.csv", ("task", "over", "frames", "ci_low", "ci_high"))
 
-    def interval(task: str, frames: int | None) -> str:
+    def interval(task: str, frames: int | None, auroc: float) -> str:
         r = iv[(iv["task"] == task) & (iv["over"] == ("frame" if frames is None else "window"))]
         r = r[r["frames"].isna()] if frames is None else r[r["frames"] == frames]
-        return f"[{r['ci_low'].iloc[0]:.3f}, {r['ci_high'].iloc[0]:.3f}]" if len(r) else DASH
+        if not len(r):
+            return DASH
+        if round(float(r["auroc"].iloc[0]), 4) != round(float(auroc), 4):
+            raise ReportError(f"plots/checks/familiarity_intervals.csv: {task} is {r['auroc'].iloc[0]} there and "
+                              f"{auroc} in the metrics: rerun `python -m scripts.familiarity_intervals`")
+        return f"[{r['ci_low'].iloc[0]:.3f}, {r['ci_high'].iloc[0]:.3f}]"
 
     rows = []
     for label, (section, key), target in FAMILIARITY_TARGETS:
         if section == "familiarity":
-            v, where = e[section][key]["familiarity"]["auroc"], interval(key, None)
+            v = e[section][key]["familiarity"]["auroc"]
+            where = interval(key, None, v)
         else:
-            v, where = e[section][key]["test_vs_holdout"]["auroc"], interval("test_vs_holdout", int(key[1:]))
+            v = e[section][key]["test_vs_holdout"]["auroc"]
+            where = interval("test_vs_holdout", int(key[1:]), v)
         rows.append([label, f3(v), where, f"≥ {target:.2f}", "met" if v >= target else "missed"])
     modes = {k[len("fault_"):-len("_vs_holdout")]: d["familiarity"]["auroc"] for k, d in e["familiarity"].items()
              if re.fullmatch(r"fault_[a-z]+_vs_holdout", k)}
     if modes:
         worst = min(modes, key=modes.get)
         rows.append([f"each fault mode vs holdout, per frame (the worst: {worst})", f3(modes[worst]),
-                     interval(f"fault_{worst}_vs_holdout", None), f"≥ {FAULT_MODE_TARGET:.2f}",
+                     interval(f"fault_{worst}_vs_holdout", None, modes[worst]), f"≥ {FAULT_MODE_TARGET:.2f}",
                      "met" if modes[worst] >= FAULT_MODE_TARGET else "missed"])
     return md(["AUROC", "measured", "95 % over paths", "target", ""], rows)
 

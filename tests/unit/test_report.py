@@ -77,6 +77,16 @@ def test_a_changed_metric_makes_the_pages_stale(tmp_path):
     assert set(report.stale(root)) == {report.README, Path("docs/results/pursuit.md")}
 
 
+def test_a_check_from_another_run_than_the_metrics_is_refused(tmp_path):
+    root = _copy(tmp_path)
+    _edit_json(root, "encode_obstacles", lambda d: d["familiarity"]["fault_vs_holdout"]["familiarity"].update(auroc=0.95))
+    with pytest.raises(report.ReportError, match=r"familiarity_intervals\.csv: fault_vs_holdout .*rerun"):
+        report.TABLES["familiarity_targets"](report.Sources(root))
+    _edit_json(root, "predict_obstacles", lambda d: d["performance"]["test"]["msp"].update(auroc=0.5))
+    with pytest.raises(report.ReportError, match=r"failure_ceiling\.csv: .*rerun"):
+        report.TABLES["failure_ceiling"](report.Sources(root))
+
+
 def test_a_missing_key_names_the_file_and_key(tmp_path):
     root = _copy(tmp_path)
     _edit_json(root, "predict_obstacles", lambda d: d["triage"].pop("competency"))
