@@ -36,9 +36,9 @@ import numpy as np
 import pandas as pd
 from sklearn.metrics import roc_auc_score
 
+from scripts.triage_frontier import recorded_paths
 from stages import artifacts
 from stages.bootstrap import paired_auroc_difference
-from stages.record.recording import read_obstacle_recording
 
 ASSESSMENTS = artifacts.DATA_DIR / "predict" / "obstacle_assessments.parquet"
 OUT = artifacts.PLOTS_DIR / "checks" / "failure_ceiling.csv"
@@ -124,12 +124,7 @@ def main() -> None:
     if args.folds < 2:
         raise SystemExit(f"--folds must be at least 2 (a frame is scored by the other folds), got {args.folds}")
     table = pd.read_parquet(ASSESSMENTS, columns=["frame_id", "role", "property", "correct", "msp"])
-    meta, _ = read_obstacle_recording()
-    path_of = dict(zip(meta["frame_id"], meta["world"].astype(str) + "/" + meta["path"].astype(str)))
-    table["path"] = table["frame_id"].map(path_of)
-    if table["path"].isna().any():
-        raise SystemExit(f"{ASSESSMENTS}: {int(table['path'].isna().sum())} frames not in the recording "
-                         "(rerun predict_obstacles)")
+    table["path"] = recorded_paths(table["frame_id"].to_numpy(), ASSESSMENTS)
     test, shift = table[table["role"] == "test"], table[table["role"] == "shift"]
     if test.empty or shift.empty:
         raise SystemExit(f"{ASSESSMENTS}: no test or no shift frames")

@@ -26,7 +26,8 @@ import pandas as pd
 from stages import artifacts
 from stages.bootstrap import group_resample_counts, weighted_auroc
 from stages.encode import familiarity_report as fr
-from stages.record.recording import read_obstacle_recording
+from stages.encode.experience import path_keys
+from stages.record.recording import read_obstacle_metadata
 
 FAMILIARITY = artifacts.DATA_DIR / "encode" / "obstacle_familiarity.parquet"
 OUT = artifacts.PLOTS_DIR / "checks" / "familiarity_intervals.csv"
@@ -111,12 +112,12 @@ def main() -> None:
     ap.add_argument("--out", default=str(OUT))
     args = ap.parse_args()
     metrics = json.loads(open(args.metrics).read())
-    meta, _ = read_obstacle_recording()
+    meta = read_obstacle_metadata()
     fam = pd.read_parquet(FAMILIARITY, columns=["frame_id", "familiarity"])
     if not np.array_equal(fam["frame_id"].to_numpy(), meta["frame_id"].to_numpy()):
         raise SystemExit(f"{FAMILIARITY}: frame ids do not match the recording (rerun encode_obstacles)")
     familiarity = fam["familiarity"].to_numpy(np.float64)
-    key = (meta["world"].astype(str) + "/" + meta["path"].astype(str)).to_numpy()
+    key = path_keys(meta)
     aggregate = metrics["familiarity_window"]["aggregate"]["chosen"]
     sizes = tuple(sorted(int(k[1:]) for k in metrics["familiarity_window"] if k[0] == "n" and k[1:].isdigit()))
     rows = frame_rows(familiarity, meta, key, args.boot, 0) + window_rows(familiarity, meta, sizes, aggregate,

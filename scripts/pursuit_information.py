@@ -9,7 +9,8 @@ state (what no agent can read):
 * ``intercept``: the project's law (``stages.simulate.baselines.InterceptPoint``), which aims where
   a straight run meets the target exactly (radius 0);
 * ``intercept_radius``: the same aim point solved with the capture radius, |r + v·t| = V·t + R
-  (``--radius-share`` of the game's radius), which wastes no time reaching the target's centre;
+  (``record.pursuit.baselines.capture_margin`` of the game's radius, or ``--radius-share``), which
+  wastes no time reaching the target's centre;
 * ``robust_intercept``: the radius-aware aim hedged over the estimate's sigma points
   (``stages.simulate.baselines.RobustIntercept``); on the truth its covariance is 0 and it is the
   radius-aware law.
@@ -26,16 +27,17 @@ through ``play_games(games_class=...)``): the simulator itself observes the esti
 from __future__ import annotations
 
 import argparse
+import dataclasses
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from stages import artifacts, bootstrap
-from stages.params import GameParams, TrainPursuitParams, load_params
+from stages.params import BaselineParams, GameParams, TrainPursuitParams, load_params
 from stages.simulate import dynamics as dyn
 from stages.simulate import play
-from stages.simulate.baselines import InterceptPoint, RobustIntercept
+from stages.simulate.baselines import RobustIntercept, make_baselines
 from stages.simulate.games import OBS_LAYOUT, PursuitGames
 from stages.simulate.scenarios import SCENARIO_SCHEMA
 from stages.train.ddpg import split_validation
@@ -70,13 +72,15 @@ def capture_share(law, scenarios: dict, game: GameParams, truth: bool) -> float:
     return float(captures(law, scenarios, game, truth).mean())
 
 
-def information_table(scenario_sets: dict[str, dict], game: GameParams, radius_share: float,
+LAWS = ("intercept", "intercept_radius", "robust_intercept")
+
+
+def information_table(scenario_sets: dict[str, dict], game: GameParams, baselines: BaselineParams,
                       n_boot: int = 1000) -> pd.DataFrame:
     """One row per (set, law, observation): the capture share, its difference to the intercept law on
     the estimate (what the agents are measured against) with a 95 % bootstrap interval paired by game,
-    and the set's capturable bound."""
-    laws = [InterceptPoint("intercept", game, True), InterceptPoint("intercept_radius", game, True, margin=radius_share),
-            RobustIntercept("robust_intercept", game, True, margin=radius_share)]
+    and the set's capturable bound. The laws are record_pursuit's (``make_baselines``) on ``baselines``."""
+    laws = make_baselines(dataclasses.replace(baselines, policies=LAWS), game)
     rows = []
     for name, sc in scenario_sets.items():
         bound = float(np.mean(sc["capturable"]))
@@ -98,16 +102,20 @@ def information_table(scenario_sets: dict[str, dict], game: GameParams, radius_s
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--out", default="plots/checks/pursuit_information.csv")
-    ap.add_argument("--radius-share", type=float, default=0.9,
-                    help="the radius-aware law aims this share of the capture radius short of the target")
+    ap.add_argument("--radius-share", type=float, default=None,
+                    help="the radius-aware laws aim this share of the capture radius short of the target "
+                         "(default: record.pursuit.baselines.capture_margin)")
     args = ap.parse_args()
     game = load_params(GameParams, "simulate.pursuit.game")
+    baselines = load_params(BaselineParams, "record.pursuit.baselines")
+    if args.radius_share is not None:
+        baselines = dataclasses.replace(baselines, capture_margin=args.radius_share)
     tp = load_params(TrainPursuitParams, "train.pursuit")
     scenarios = {k: np.asarray(v) for k, v in artifacts.read(TRAIN_SCENARIOS, SCENARIO_SCHEMA).to_pydict().items()}
     train, val, select = split_validation(scenarios, tp.eval_games, tp.select_games)
     # the train scenarios too: no law is fitted on them, so they are only more games of the same kind
     # (a tighter figure than the selection set's 1,000)
-    out = information_table({"validation": val, "selection": select, "train": train}, game, args.radius_share)
+    out = information_table({"validation": val, "selection": select, "train": train}, game, baselines)
     print(out.to_string(index=False))
     artifacts.write_csv(out, Path(args.out))
 

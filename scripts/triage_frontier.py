@@ -34,9 +34,10 @@ from scipy.stats import rankdata
 
 from stages import artifacts
 from stages.bootstrap import group_resample_counts
+from stages.encode.experience import path_keys
 from stages.params import PredictObstacleParams, load_params
 from stages.predict.evaluation import choose_min_expected
-from stages.record.recording import read_obstacle_recording
+from stages.record.recording import read_obstacle_metadata
 
 ASSESSMENTS = artifacts.DATA_DIR / "predict" / "obstacle_assessments.parquet"
 OUT = artifacts.PLOTS_DIR / "checks" / "triage_frontier.csv"
@@ -111,6 +112,14 @@ def frontier_rows(table: pd.DataFrame, groups: np.ndarray, coverage: float, targ
     return rows
 
 
+def recorded_paths(frame_ids: np.ndarray, source) -> np.ndarray:
+    """Each frame's path key (``experience.path_keys``), for a table in the recording's frame order."""
+    meta = read_obstacle_metadata()
+    if not np.array_equal(np.asarray(frame_ids), meta["frame_id"].to_numpy()):
+        raise SystemExit(f"{source}: its frames are not the recording's (rerun the stage that wrote it)")
+    return path_keys(meta)
+
+
 def r4(x) -> float | None:
     return None if x is None or not np.isfinite(x) else round(float(x), 4)
 
@@ -126,12 +135,7 @@ def main() -> None:
     params = load_params(PredictObstacleParams, "predict.obstacles")
     an = params.analyzer
     table = pd.read_parquet(ASSESSMENTS, columns=["frame_id", "role", "correct", "familiar", *SCORES])
-    meta, _ = read_obstacle_recording()
-    path_of = dict(zip(meta["frame_id"], meta["world"].astype(str) + "/" + meta["path"].astype(str)))
-    missing = set(table["frame_id"]) - set(path_of)
-    if missing:
-        raise SystemExit(f"{ASSESSMENTS}: {len(missing)} frames not in the recording (rerun predict_obstacles)")
-    groups = table["frame_id"].map(path_of).to_numpy()
+    groups = recorded_paths(table["frame_id"].to_numpy(), ASSESSMENTS)
     rows = frontier_rows(table, groups, args.coverage, an.target_passed_accuracy, an.confidence_level,
                          an.candidate_thresholds, args.boot, params.seed)
     out = pd.DataFrame(rows)

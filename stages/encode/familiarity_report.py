@@ -246,7 +246,7 @@ def window_baselines(meta: pd.DataFrame, p_blocked: np.ndarray, topics: np.ndarr
     def scores(name: str, n: int) -> dict[str, np.ndarray]:
         idx = np.flatnonzero(paths.sets[name])
         rows = [idx[r] for r in window.first_rows(paths.key[idx], paths.step[idx], n)]
-        return {"ks_softmax": np.array([window.ks_softmax_log_p(p_blocked[r], ref_p) for r in rows]),
+        return {"ks_softmax": np.array([window.ks_log_p(p_blocked[r], ref_p, "two-sided") for r in rows]),
                 "mmd_topics": -np.array([window.mmd2(topics[r], ref_t, gamma, yy) for r in rows])}
 
     out: dict = {}

@@ -11,7 +11,7 @@ verdict says so) is aggregated two ways:
 
 Which one a stream's verdict uses is chosen on the choose roles (:func:`choose_aggregate`).
 
-Failing Loudly's own window tests are baselines beside them (:func:`ks_softmax_log_p` on the
+Failing Loudly's own window tests are baselines beside them (:func:`ks_log_p`, two-sided, on the
 classifier's softmax, :func:`mmd2` on the topic layouts): they test the window against the
 calibrate frames, not through the familiarity score. When the
 frames scored are themselves the KS reference's (calibrate paths, which set the alarm threshold and
@@ -64,13 +64,6 @@ def first_rows(path, step, n: int) -> pd.Series:
     return d.groupby("path", sort=True).head(n).groupby("path", sort=True)["row"].apply(lambda s: s.to_numpy())
 
 
-def ks_softmax_log_p(values: np.ndarray, reference: np.ndarray) -> float:
-    """log p of the two-sided two-sample KS test of a window's softmax output against the reference
-    frames' (Rabanser et al. 2019's univariate test; a binary classifier's softmax is one number)."""
-    res = stats.ks_2samp(values, reference, alternative="two-sided", method="asymp")
-    return float(np.log(max(res.pvalue, 1e-300)))
-
-
 def rbf_gamma(reference: np.ndarray) -> float:
     """The RBF kernel's γ by the median heuristic: 1 / the median squared distance between reference rows."""
     d2 = pairwise_distances(np.asarray(reference, np.float64), metric="sqeuclidean")
@@ -99,9 +92,11 @@ def mmd2(x: np.ndarray, y: np.ndarray, gamma: float, yy: float | None = None) ->
     return kernel_within(x, gamma) + yy - 2.0 * float(rbf_kernel(x, y, gamma=gamma).mean())
 
 
-def ks_log_p(values: np.ndarray, reference: np.ndarray) -> float:
-    """log p of the one-sided two-sample KS test "the window is less familiar than the reference"."""
-    res = stats.ks_2samp(values, reference, alternative="greater", method="asymp")
+def ks_log_p(values: np.ndarray, reference: np.ndarray, alternative: str = "greater") -> float:
+    """log p of the two-sample KS test of a window against the reference: by default one-sided, "the
+    window is less familiar than the reference"; ``"two-sided"`` for a window's softmax output
+    (Rabanser et al. 2019's univariate test; a binary classifier's softmax is one number)."""
+    res = stats.ks_2samp(values, reference, alternative=alternative, method="asymp")
     return float(np.log(max(res.pvalue, 1e-300)))
 
 

@@ -42,13 +42,26 @@ def fixed_list_matrix(table: pa.Table, column: str = "topics") -> np.ndarray:
     return col.values.to_numpy(zero_copy_only=False).reshape(-1, width)
 
 
-def read_obstacle_recording(name: str = ACTIVATIONS) -> tuple[pd.DataFrame, np.ndarray]:
-    """The classifier's recording: per-frame metadata (every column but the activations) and the
-    (frames, 4096) activations as float32. The schema (width and dtype as written) is checked."""
+def _written_schema(name: str) -> artifacts.Schema:
+    """The recording's schema at the activations' width and dtype as written (4096 float32 when absent,
+    so the read names the missing artifact)."""
     path = artifacts.artifact_path(name)
     field = pq.read_schema(path).field("activations") if path.exists() else None
     width = field.type.list_size if field is not None else 4096
     dtype = "float16" if field is not None and field.type.value_type == pa.float16() else "float32"
-    table = artifacts.read(name, activation_schema(width, dtype))
+    return activation_schema(width, dtype)
+
+
+def read_obstacle_recording(name: str = ACTIVATIONS) -> tuple[pd.DataFrame, np.ndarray]:
+    """The classifier's recording: per-frame metadata (every column but the activations) and the
+    (frames, 4096) activations as float32. The schema (width and dtype as written) is checked."""
+    table = artifacts.read(name, _written_schema(name))
     acts = fixed_list_matrix(table, "activations").astype(np.float32)
     return table.drop_columns(["activations"]).to_pandas(), acts
+
+
+def read_obstacle_metadata(name: str = ACTIVATIONS) -> pd.DataFrame:
+    """The recording's per-frame metadata alone (every column but the activations, which are not
+    read), schema-checked as :func:`read_obstacle_recording`: for readers of roles, paths and outcomes."""
+    schema = _written_schema(name)
+    return artifacts.read(name, schema, [f.name for f in schema.arrow if f.name != "activations"]).to_pandas()

@@ -140,10 +140,10 @@ def test_ks_softmax_is_scipys_two_sided_test():
     rng = np.random.default_rng(0)
     ref, same, shifted = rng.uniform(size=500), rng.uniform(size=10), rng.uniform(0.8, 1.0, size=10)
     expected = stats.ks_2samp(shifted, ref, alternative="two-sided", method="asymp").pvalue
-    assert window.ks_softmax_log_p(shifted, ref) == pytest.approx(np.log(expected))
+    assert window.ks_log_p(shifted, ref, "two-sided") == pytest.approx(np.log(expected))
     # either side of the reference is a change: a window squeezed low is as far out as one squeezed high
-    assert window.ks_softmax_log_p(1 - shifted, ref) < window.ks_softmax_log_p(same, ref) - 3
-    assert window.ks_softmax_log_p(shifted, ref) < window.ks_softmax_log_p(same, ref) - 3
+    assert window.ks_log_p(1 - shifted, ref, "two-sided") < window.ks_log_p(same, ref, "two-sided") - 3
+    assert window.ks_log_p(shifted, ref, "two-sided") < window.ks_log_p(same, ref, "two-sided") - 3
 
 
 def _mmd2_by_definition(x, y, gamma):

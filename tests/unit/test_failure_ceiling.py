@@ -52,3 +52,13 @@ def test_an_error_rate_set_by_property_is_what_the_oracle_sees_and_the_softmax_d
     assert auc["oracle_property"] > 0.8
     assert auc["oracle_property_msp"] >= auc["oracle_property_msp_crossfit"] - 0.02   # in-sample is optimistic
     assert auc["shift_property_msp"] > 0.75        # here the shift world's hard property is the test world's
+
+
+def test_the_shift_world_row_reads_no_test_outcome():
+    # the one row a predictor could have: its cells are filled by the shift world alone
+    rng = np.random.default_rng(1)
+    test, shift = _world(20, rng, "hard"), _world(20, rng, "hard")
+    flipped = test.assign(correct=~test["correct"])
+    a, b = ceiling_scores(test, shift, 4, 0), ceiling_scores(flipped, shift, 4, 0)
+    np.testing.assert_array_equal(a["shift_property_msp"], b["shift_property_msp"])
+    assert not np.array_equal(a["oracle_property"], b["oracle_property"])       # the oracle does read them

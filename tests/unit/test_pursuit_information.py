@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scripts.pursuit_information import TruthGames, capture_share
-from stages.params import GameParams
+from stages.params import BaselineParams, GameParams
 from stages.simulate import dynamics as dyn
 from stages.simulate import play
 from stages.simulate.baselines import InterceptPoint
@@ -66,7 +66,7 @@ def test_on_the_truth_the_law_runs_straight_to_a_standing_target(make_scenario):
 def test_information_table_rows_and_paired_differences(rollout_game, rollout_scenarios):
     from scripts.pursuit_information import information_table
 
-    t = information_table({"s": rollout_scenarios}, rollout_game, 0.9, n_boot=50)
+    t = information_table({"s": rollout_scenarios}, rollout_game, BaselineParams(capture_margin=0.9), n_boot=50)
     assert len(t) == 5 and set(t["observation"]) == {"estimate", "truth"}
     ref = t[(t["law"] == "intercept") & (t["observation"] == "estimate")].iloc[0]
     assert ref["minus_intercept_estimate"] == 0.0 and ref["ci_low"] == ref["ci_high"] == 0.0

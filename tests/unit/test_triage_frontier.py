@@ -59,3 +59,16 @@ def test_a_score_that_ranks_errors_last_passes_more_than_a_random_one_and_the_ce
     assert ranked["accuracy_ci_low"] <= ranked["accuracy_at_coverage"] <= ranked["accuracy_ci_high"]
     assert rows[("holdout", "msp")]["ltt_passed_share"] is None                      # no choice on holdout
     assert ranked["paths"] == 40 and ranked["frames"] == 2000
+
+
+def test_the_certificate_reads_calibrate_alone():
+    table, groups = _table(n_paths=40, frames=50, seed=0)
+    hold = (table["role"] == "holdout").to_numpy()
+    flipped = table.copy()
+    flipped.loc[hold, "correct"] = ~flipped.loc[hold, "correct"]
+    a = {(r["role"], r["score"]): r for r in frontier_rows(table, groups, 0.5, 0.9, 0.9, 100, 50, 0)}
+    b = {(r["role"], r["score"]): r for r in frontier_rows(flipped, groups, 0.5, 0.9, 0.9, 100, 50, 0)}
+    for key in a:
+        if key[0] == "calibrate":
+            assert a[key] == b[key]                    # a holdout outcome moves nothing chosen on calibrate
+    assert a[("holdout", "msp")]["accuracy_at_coverage"] != b[("holdout", "msp")]["accuracy_at_coverage"]
