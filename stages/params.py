@@ -830,7 +830,7 @@ class FamiliarityParams:
 
 
 NOVELTY_CHANNELS = ("layout_kl", "image_stats", "image_stats_fine", "image_stats_local", "photometric", "word_distance",
-                    "topic_fit", "reconstruction", "cnn_mahalanobis", "colour_rarity")
+                    "topic_fit", "reconstruction", "cnn_mahalanobis", "colour_rarity", "colour_pairs")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -854,8 +854,10 @@ class NoveltyParams:
                                                        "the fit frames' distances")
     colour_bins: tuple[int, ...] = spec((45, 16, 16), ge=1, le=256, doc="colour-rarity channel: the fine "
                                         "HSV grid (H, S, V bins) its pixel colours are counted on")
-    colour_quantile: float = spec(0.999, gt=0, lt=1, doc="colour-rarity channel: a frame's score is this "
-                                  "quantile of its pixels' colour surprisal")
+    colour_quantile: float = spec(0.999, gt=0, lt=1, doc="colour-rarity and colour-pair channels: a frame's "
+                                  "score is this quantile of its pixels' (pairs') colour surprisal")
+    colour_pair_bins: tuple[int, ...] = spec((18, 4, 4), ge=1, le=256, doc="colour-pair channel: the HSV grid "
+                                             "(H, S, V bins) neighbouring pixels' colours are paired on")
     max_fit_rows: int = spec(6000, ge=10, doc="fit frames (a seeded sample) fitting each channel's model")
     reference_regions: tuple[int, ...] = spec((1,), ge=1, doc="candidate numbers of reference regions (k-means "
                                               "of the fit frames' image statistics): each channel's score is "
@@ -881,9 +883,15 @@ class NoveltyParams:
                                           "the headline report tasks (0: none)")
 
     def __post_init__(self) -> None:
-        if len(self.colour_bins) != 3:
-            raise ParamsError("params.yaml: encode.obstacles.novelty.colour_bins must be three bin counts "
-                              f"(H, S, V), got {list(self.colour_bins)}")
+        for name in ("colour_bins", "colour_pair_bins"):
+            if len(getattr(self, name)) != 3:
+                raise ParamsError(f"params.yaml: encode.obstacles.novelty.{name} must be three bin counts "
+                                  f"(H, S, V), got {list(getattr(self, name))}")
+
+    def colour_inputs(self) -> dict:
+        """The histogram grids the stage's frame inputs need for these channels (None: not a candidate)."""
+        return {"colour_bins": tuple(self.colour_bins) if "colour_rarity" in self.channels else None,
+                "colour_pair_bins": tuple(self.colour_pair_bins) if "colour_pairs" in self.channels else None}
 
 
 @dataclasses.dataclass(frozen=True)

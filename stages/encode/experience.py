@@ -200,8 +200,7 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
         t0 = time.perf_counter()
         x = novelty.frame_inputs(images, grid, encoded.encoder, encoded.docs, encoded.orb_dist, encoded.colour_dist,
                                  layout, encoded.far, fam.kth_kl, -base["mahalanobis"], reconstruction,
-                                 tuple(params.novelty.colour_bins) if "colour_rarity" in params.novelty.channels
-                                 else None)
+                                 **params.novelty.colour_inputs())
         model, sel_table, channel_scores, calibrate_familiarity = fit_novelty(x, meta, encoded, params)
         if "cnn_mahalanobis" in model.channels:
             model.models["cnn_mahalanobis"] = fitted["mahalanobis"]   # the online service scores new frames with it
@@ -274,9 +273,11 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
                                  orb_far=encoded.far[0], colour_far=encoded.far[1],
                                  image_stats_components=nv.image_stats_components,
                                  image_stats_fine_components=nv.image_stats_fine_components, seed=params.seed,
-                                 colour_bins=tuple(nv.colour_bins), colour_quantile=nv.colour_quantile)
+                                 colour_bins=tuple(nv.colour_bins), colour_quantile=nv.colour_quantile,
+                                 colour_pair_bins=tuple(nv.colour_pair_bins))
     candidates = tuple(c for c in nv.channels if (c != "reconstruction" or x.reconstruction is not None)
-                       and (c != "colour_rarity" or x.colour_hist is not None))
+                       and (c != "colour_rarity" or x.colour_hist is not None)
+                       and (c != "colour_pairs" or x.colour_pairs is not None))
     model.fit_channels(x.subset(sample), candidates)
     channel_scores = model.channel_scores(x, candidates)
     cal = role == "calibrate"

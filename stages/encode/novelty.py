@@ -28,6 +28,9 @@ word). Each *channel* here measures one kind of novelty as a score, higher = mor
   ``colour_quantile`` of its pixels' surprisal −log p(colour) over a fine HSV grid. A new object of a
   few hundred pixels is a sliver of every histogram share and of the topic layout, but its colours
   may be ones no fit frame showed (:class:`ColourRarity`).
+* ``colour_pairs``: the same rarity over neighbouring pixels' colour pairs on a coarser grid
+  (:func:`stages.encode.ood_scores.colour_pair_histograms`): an object's edge against its ground
+  makes colour pairs no fit frame had, even where each of its colours alone is common.
 
 Every channel model is fitted on ``fit`` frames only. Channels are made comparable by their
 empirical upper-tail p-value among ``calibrate`` frames (held-out, in-distribution): p = (1 + #cal
@@ -55,7 +58,7 @@ from sklearn.covariance import LedoitWolf
 from sklearn.metrics import roc_auc_score
 from sklearn.preprocessing import StandardScaler
 
-from stages.encode.ood_scores import ImageStatsProbe, colour_histograms, image_statistics
+from stages.encode.ood_scores import ImageStatsProbe, colour_histograms, colour_pair_histograms, image_statistics
 
 log = logging.getLogger(__name__)
 
@@ -213,8 +216,10 @@ class NoveltyInputs:
     cnn_mahalanobis: np.ndarray    # (n,) squared Mahalanobis distance of the CNN features
     reconstruction: np.ndarray | None = None   # (n, cells) the autoencoder's per-cell error (None: no autoencoder)
     colour_hist: object | None = None          # (n, bins) sparse CSR fine-HSV pixel counts (None: not computed)
+    colour_pairs: object | None = None         # (n, bins²) sparse CSR neighbouring colour-pair counts (None: not computed)
 
-    FIELDS = ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis", "reconstruction", "colour_hist")
+    FIELDS = ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis", "reconstruction", "colour_hist",
+              "colour_pairs")
 
     def __len__(self) -> int:
         return len(self.kth_kl)
@@ -236,6 +241,7 @@ class NoveltyModel:
     seed: int = 0
     colour_bins: tuple[int, int, int] = (45, 16, 16)
     colour_quantile: float = 0.999
+    colour_pair_bins: tuple[int, int, int] = (18, 4, 4)
     channels: tuple[str, ...] = ()
     rule: str = "min_p"
     threshold: float = float("-inf")                  # familiar iff familiarity ≥ threshold
@@ -261,6 +267,7 @@ class NoveltyModel:
         # a model saved before reference regions existed: one pooled reference, as it was fitted
         state.setdefault("regions", None)
         state.setdefault("region_scale", {})
+        state.setdefault("colour_pair_bins", (18, 4, 4))
         self.__dict__.update(state)
 
     def save(self, path) -> "Path":
@@ -314,6 +321,11 @@ class NoveltyModel:
                     raise ValueError("novelty channel 'colour_rarity' needs the frames' colour histograms "
                                      "(frame_inputs with colour_bins)")
                 self.models[name] = ColourRarity(self.colour_quantile).fit(x.colour_hist)
+            elif name == "colour_pairs":
+                if x.colour_pairs is None:
+                    raise ValueError("novelty channel 'colour_pairs' needs the frames' colour-pair histograms "
+                                     "(frame_inputs with colour_pair_bins)")
+                self.models[name] = ColourRarity(self.colour_quantile).fit(x.colour_pairs)
             elif name not in ("layout_kl", "cnn_mahalanobis"):
                 raise ValueError(f"unknown novelty channel {name!r}")
         return self
@@ -341,7 +353,14 @@ class NoveltyModel:
                 out[name] = self.models[name].score(np.log(x.reconstruction + RECONSTRUCTION_FLOOR))
             elif name == "colour_rarity":
                 out[name] = self.models[name].score(x.colour_hist)
+            elif name == "colour_pairs":
+                out[name] = self.models[name].score(x.colour_pairs)
         return out
+
+    def colour_inputs(self) -> dict:
+        """:func:`frame_inputs`' histogram grids for this model's channels (None: a histogram it does not read)."""
+        return {"colour_bins": self.colour_bins if "colour_rarity" in self.channels else None,
+                "colour_pair_bins": self.colour_pair_bins if "colour_pairs" in self.channels else None}
 
     # -- reference regions ---------------------------------------------------------------------
     def fit_regions(self, x: NoveltyInputs, n_regions: int, components: int) -> "NoveltyModel":
@@ -558,7 +577,8 @@ def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[
                  orb_dist: list[np.ndarray], colour_dist: list[np.ndarray], layout: np.ndarray,
                  far: tuple[float, float], kth_kl: np.ndarray, cnn_mahalanobis: np.ndarray,
                  reconstruction: np.ndarray | None = None,
-                 colour_bins: tuple[int, int, int] | None = None) -> NoveltyInputs:
+                 colour_bins: tuple[int, int, int] | None = None,
+                 colour_pair_bins: tuple[int, int, int] | None = None) -> NoveltyInputs:
     """Everything the channels read for a batch of frames, from the encoder's one pass over them (the
     stage and the online service both call this).
 
@@ -567,7 +587,8 @@ def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[
     ``kth_kl``: the layout KL to the k-th most similar stored experience; ``cnn_mahalanobis``: the
     squared Mahalanobis distance of the classifier's penultimate features; ``reconstruction``: the
     autoencoder's per-cell errors (:func:`stages.encode.parce.cell_reconstruction_loss`), if any;
-    ``colour_bins``: the fine HSV grid of the colour-rarity channel (None: no colour histograms).
+    ``colour_bins``: the fine HSV grid of the colour-rarity channel (None: no colour histograms);
+    ``colour_pair_bins``: the HSV grid of the colour-pair channel (None: no pair histograms).
     """
     topic_docs, _ = encoder.topic_documents(docs)
     topic_fit = topic_features(layout, topic_docs, encoder.blocks, encoder.topics.topic_word_, encoder.topics.seen_)
@@ -575,4 +596,5 @@ def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[
                          word_features(orb_dist, colour_dist, *far), topic_fit,
                          np.asarray(kth_kl, np.float64), np.asarray(cnn_mahalanobis, np.float64),
                          None if reconstruction is None else np.asarray(reconstruction, np.float64),
-                         None if colour_bins is None else colour_histograms(images, tuple(colour_bins)))
+                         None if colour_bins is None else colour_histograms(images, tuple(colour_bins)),
+                         None if colour_pair_bins is None else colour_pair_histograms(images, tuple(colour_pair_bins)))

@@ -557,17 +557,40 @@ def hsv_codes(images, bins: tuple[int, int, int]) -> np.ndarray:
 def colour_histograms(images, bins: tuple[int, int, int], chunk_size: int = 256):
     """(n, bh·bs·bv) scipy.sparse CSR pixel counts of each frame over :func:`hsv_codes`' bins: a frame
     touches a few hundred of the thousands of fine colours, so the counts are stored sparse."""
-    from scipy import sparse
+    imgs = check_images(images)
+    return _sparse_counts(imgs, lambda batch: hsv_codes(batch, bins), int(np.prod(bins)), chunk_size)
 
+
+def colour_pair_histograms(images, bins: tuple[int, int, int], chunk_size: int = 32):
+    """(n, B²) scipy.sparse CSR counts of each frame's neighbouring pixel colours, B = bh·bs·bv bins of
+    :func:`hsv_codes`: every pixel with its right neighbour (code left·B + right) and with the one
+    below it (code top·B + bottom). Second-order colour statistics: an object's edge against its
+    ground makes pairs that no fit frame had, even where each colour alone is common."""
     imgs = check_images(images)
     n_bins = int(np.prod(bins))
+    _, H, W, _ = imgs.shape
+
+    def pair_codes(batch):
+        c = hsv_codes(batch, bins).astype(np.int64).reshape(len(batch), H, W)
+        right = c[:, :, :-1] * n_bins + c[:, :, 1:]
+        below = c[:, :-1, :] * n_bins + c[:, 1:, :]
+        return np.concatenate([right.reshape(len(batch), -1), below.reshape(len(batch), -1)], axis=1)
+
+    return _sparse_counts(imgs, pair_codes, n_bins * n_bins, chunk_size)
+
+
+def _sparse_counts(imgs: np.ndarray, codes_of, n_codes: int, chunk_size: int):
+    """CSR counts of each frame's codes (``codes_of(batch)`` → (m, P) ints in [0, n_codes)), a chunk
+    of frames at a time."""
+    from scipy import sparse
+
     parts = []
     for start in range(0, len(imgs), chunk_size):
-        codes = hsv_codes(imgs[start:start + chunk_size], bins)
+        codes = codes_of(imgs[start:start + chunk_size])
         m = len(codes)
-        # one bincount over (frame, colour): dense counts, then CSR (canonical: sorted, no duplicates),
+        # one bincount over (frame, code): dense counts, then CSR (canonical: sorted, no duplicates),
         # not COO → CSR, whose index sort cost more than the colour conversion
-        flat = (np.arange(m, dtype=np.int64)[:, None] * n_bins + codes).ravel()
-        dense = np.bincount(flat, minlength=m * n_bins).reshape(m, n_bins).astype(np.int32)
+        flat = (np.arange(m, dtype=np.int64)[:, None] * n_codes + codes).ravel()
+        dense = np.bincount(flat, minlength=m * n_codes).reshape(m, n_codes).astype(np.int32)
         parts.append(sparse.csr_matrix(dense))
     return sparse.vstack(parts, format="csr")

@@ -97,7 +97,7 @@ def _colours(n, rng, shift):
 def _inputs(n, rng, shift=0.0):
     return novelty.NoveltyInputs(rng.random((n, 9 * 131)).astype(np.float32) + shift, rng.normal(size=(n, 7)) + shift,
                                  rng.normal(size=(n, 2)), rng.random(n), rng.random(n) + shift,
-                                 None, _colours(n, rng, shift))
+                                 None, _colours(n, rng, shift), _colours(n, rng, shift))
 
 
 def _table(rng):
@@ -112,7 +112,8 @@ def _table(rng):
                                   "path": np.arange(n) // 4}, index=range(n)))     # paths of 4 frames
     x = novelty.NoveltyInputs(*(np.concatenate([getattr(p, f) for p in xs]) for f in
                                 ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")), None,
-                              sparse.csr_matrix(np.concatenate([p.colour_hist for p in xs])))
+                              *(sparse.csr_matrix(np.concatenate([getattr(p, f) for p in xs]))
+                                for f in ("colour_hist", "colour_pairs")))
     return x, pd.concat(meta, ignore_index=True)
 
 
@@ -125,7 +126,8 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
     enc = SimpleNamespace(far=(1.0, 1.0))
     model, table, _, fam_cal = fit_novelty(x, meta, enc, params)
     assert model.channels and table
-    assert "colour_rarity" in model.models       # the new channel is fitted, and the leak check below covers it
+    # the histogram channels are fitted, and the leak check below covers them
+    assert "colour_rarity" in model.models and "colour_pairs" in model.models
     fam = model.familiarity(x)
     role = meta["role"].to_numpy()
     assert fam[role == "fault_holdout"].mean() < fam[role == "holdout"].mean()
@@ -141,8 +143,8 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
     poisoned = novelty.NoveltyInputs(*(np.where(report.reshape(-1, *[1] * (getattr(x, f).ndim - 1)),
                                                 getattr(x, f) * -50 + 7, getattr(x, f))
                                        for f in ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")),
-                                     None, sparse.csr_matrix(np.where(report[:, None], x.colour_hist.toarray()[::-1] * 3,
-                                                                      x.colour_hist.toarray())))
+                                     None, *(sparse.csr_matrix(np.where(report[:, None], h.toarray()[::-1] * 3, h.toarray()))
+                                             for h in (x.colour_hist, x.colour_pairs)))
     again, table2, _, fam_cal2 = fit_novelty(poisoned, meta, enc, params)
     assert again.channels == model.channels and again.rule == model.rule and again.threshold == model.threshold
     assert again.n_regions == model.n_regions
@@ -300,6 +302,39 @@ def test_colour_rarity_is_numpys_inverted_cdf_quantile_of_pixel_surprisal():
     assert scores[1] > scores[0] and scores[1] > scores[2]
     with pytest.raises(ValueError, match="another colour_bins"):
         model.score(ood_scores.colour_histograms(probe, (9, 8, 8)))
+
+
+def test_colour_pair_histograms_count_right_and_lower_neighbours():
+    rng = np.random.default_rng(5)
+    images = rng.integers(0, 256, size=(3, 5, 4, 3), dtype=np.uint8)
+    bins = (6, 2, 2)
+    n = 24
+    pairs = ood_scores.colour_pair_histograms(images, bins, chunk_size=2)
+    assert pairs.shape == (3, n * n)
+    for i, im in enumerate(images):
+        c = ood_scores.hsv_codes(im[None], bins)[0].reshape(5, 4)
+        expected = np.bincount(np.r_[(c[:, :-1] * n + c[:, 1:]).ravel(), (c[:-1, :] * n + c[1:, :]).ravel()],
+                               minlength=n * n)
+        np.testing.assert_array_equal(pairs[i].toarray().ravel(), expected)
+        assert expected.sum() == 5 * 3 + 4 * 4          # every horizontal and vertical neighbour, once
+
+
+def test_colour_pairs_see_a_new_arrangement_of_familiar_colours():
+    # fit frames: red above blue. The probe turns a patch upside down: blue above red, colours every
+    # fit frame had in their usual shares, but a pair no fit frame had
+    fit = np.zeros((20, 16, 16, 3), np.uint8)
+    fit[:, :8] = (220, 20, 20)
+    fit[:, 8:] = (20, 20, 220)
+    probe = fit[:2].copy()
+    probe[1, 4:8, 4:8] = (20, 20, 220)
+    probe[1, 8:12, 4:8] = (220, 20, 20)
+    bins = (18, 4, 4)
+    colour = novelty.ColourRarity(quantile=0.99).fit(ood_scores.colour_histograms(fit, bins))
+    pairs = novelty.ColourRarity(quantile=0.99).fit(ood_scores.colour_pair_histograms(fit, bins))
+    c = colour.score(ood_scores.colour_histograms(probe, bins))
+    p = pairs.score(ood_scores.colour_pair_histograms(probe, bins))
+    assert c[1] == pytest.approx(c[0])               # each colour alone: as common as ever
+    assert p[1] > p[0] + 5                           # the pair: never seen (surprisal of the pseudo-count)
 
 
 def test_select_channels_drops_an_early_pick_that_later_ones_make_redundant():
