@@ -282,7 +282,8 @@ encode:
     # calibrate, channels and rule chosen on calibrate vs the shift world and the calibrate faults
     novelty:
       channels: [layout_kl, image_stats, image_stats_fine, image_stats_local, photometric, word_distance, topic_fit,
-                 reconstruction, cnn_mahalanobis, colour_rarity, colour_pairs]
+                 reconstruction, cnn_mahalanobis, colour_rarity, colour_pairs,
+                 colour_texture]
       select: true
       combine: auto
       # the two residuals' components, from `python -m scripts.image_stats_components` on the choose roles
@@ -296,7 +297,8 @@ encode:
       far_quantile: 0.99
       colour_bins: [45, 16, 16]    # H, S, V bins the colour-rarity channel counts pixel colours on
       colour_quantile: 0.999
-      colour_pair_bins: [18, 4, 4]   # H, S, V bins the colour-pair channel pairs neighbouring pixels on
+      coarse_colour_bins: [18, 4, 4]   # H, S, V bins of the colour-pair and colour-texture channels
+      texture_margin: 4                # grey levels a neighbour must be brighter to set its texture bit
       max_fit_rows: 4000
       # reference regions (stages/encode/novelty.py): a channel's score in units of its region's calibrate
       # spread, so a frame is judged against frames that look like it (a snowy frame against snowy ones);

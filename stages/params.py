@@ -830,7 +830,8 @@ class FamiliarityParams:
 
 
 NOVELTY_CHANNELS = ("layout_kl", "image_stats", "image_stats_fine", "image_stats_local", "photometric", "word_distance",
-                    "topic_fit", "reconstruction", "cnn_mahalanobis", "colour_rarity", "colour_pairs")
+                    "topic_fit", "reconstruction", "cnn_mahalanobis", "colour_rarity", "colour_pairs",
+                    "colour_texture")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -856,8 +857,10 @@ class NoveltyParams:
                                         "HSV grid (H, S, V bins) its pixel colours are counted on")
     colour_quantile: float = spec(0.999, gt=0, lt=1, doc="colour-rarity and colour-pair channels: a frame's "
                                   "score is this quantile of its pixels' (pairs') colour surprisal")
-    colour_pair_bins: tuple[int, ...] = spec((18, 4, 4), ge=1, le=256, doc="colour-pair channel: the HSV grid "
-                                             "(H, S, V bins) neighbouring pixels' colours are paired on")
+    coarse_colour_bins: tuple[int, ...] = spec((18, 4, 4), ge=1, le=256, doc="colour-pair and colour-texture "
+                                               "channels: the HSV grid (H, S, V bins) of their colours")
+    texture_margin: int = spec(4, ge=0, le=255, doc="colour-texture channel: a neighbour sets its bit of the "
+                                                   "local binary pattern this many grey levels brighter")
     max_fit_rows: int = spec(6000, ge=10, doc="fit frames (a seeded sample) fitting each channel's model")
     reference_regions: tuple[int, ...] = spec((1,), ge=1, doc="candidate numbers of reference regions (k-means "
                                               "of the fit frames' image statistics): each channel's score is "
@@ -883,15 +886,16 @@ class NoveltyParams:
                                           "the headline report tasks (0: none)")
 
     def __post_init__(self) -> None:
-        for name in ("colour_bins", "colour_pair_bins"):
+        for name in ("colour_bins", "coarse_colour_bins"):
             if len(getattr(self, name)) != 3:
                 raise ParamsError(f"params.yaml: encode.obstacles.novelty.{name} must be three bin counts "
                                   f"(H, S, V), got {list(getattr(self, name))}")
 
     def colour_inputs(self) -> dict:
         """The histogram grids the stage's frame inputs need for these channels (None: not a candidate)."""
-        return {"colour_bins": tuple(self.colour_bins) if "colour_rarity" in self.channels else None,
-                "colour_pair_bins": tuple(self.colour_pair_bins) if "colour_pairs" in self.channels else None}
+        from stages.encode.novelty import colour_inputs
+
+        return colour_inputs(self.channels, self.colour_bins, self.coarse_colour_bins, self.texture_margin)
 
 
 @dataclasses.dataclass(frozen=True)

@@ -274,10 +274,10 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
                                  image_stats_components=nv.image_stats_components,
                                  image_stats_fine_components=nv.image_stats_fine_components, seed=params.seed,
                                  colour_bins=tuple(nv.colour_bins), colour_quantile=nv.colour_quantile,
-                                 colour_pair_bins=tuple(nv.colour_pair_bins))
+                                 coarse_colour_bins=tuple(nv.coarse_colour_bins), texture_margin=nv.texture_margin)
     candidates = tuple(c for c in nv.channels if (c != "reconstruction" or x.reconstruction is not None)
                        and (c != "colour_rarity" or x.colour_hist is not None)
-                       and (c != "colour_pairs" or x.colour_pairs is not None))
+                       and (c not in ("colour_pairs", "colour_texture") or getattr(x, c) is not None))
     model.fit_channels(x.subset(sample), candidates)
     channel_scores = model.channel_scores(x, candidates)
     cal = role == "calibrate"

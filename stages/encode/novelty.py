@@ -30,7 +30,12 @@ word). Each *channel* here measures one kind of novelty as a score, higher = mor
   may be ones no fit frame showed (:class:`ColourRarity`).
 * ``colour_pairs``: the same rarity over neighbouring pixels' colour pairs on a coarser grid
   (:func:`stages.encode.ood_scores.colour_pair_histograms`): an object's edge against its ground
-  makes colour pairs no fit frame had, even where each of its colours alone is common.
+  makes colour pairs no fit frame had, even where each of its colours alone is
+  common;
+* ``colour_texture``: the same rarity over each pixel's local texture (a rotation-invariant uniform
+  local binary pattern of its grey level) joint with its colour on that grid
+  (:func:`stages.encode.ood_scores.colour_texture_histograms`): a thin pole or a fence's slats draw
+  lines and edges of colours where the fit frames had none.
 
 Every channel model is fitted on ``fit`` frames only. Channels are made comparable by their
 empirical upper-tail p-value among ``calibrate`` frames (held-out, in-distribution): p = (1 + #cal
@@ -58,7 +63,8 @@ from sklearn.covariance import LedoitWolf
 from sklearn.metrics import roc_auc_score
 from sklearn.preprocessing import StandardScaler
 
-from stages.encode.ood_scores import ImageStatsProbe, colour_histograms, colour_pair_histograms, image_statistics
+from stages.encode.ood_scores import (ImageStatsProbe, colour_histograms, colour_pair_histograms,
+                                      colour_texture_histograms, image_statistics)
 
 log = logging.getLogger(__name__)
 
@@ -217,9 +223,10 @@ class NoveltyInputs:
     reconstruction: np.ndarray | None = None   # (n, cells) the autoencoder's per-cell error (None: no autoencoder)
     colour_hist: object | None = None          # (n, bins) sparse CSR fine-HSV pixel counts (None: not computed)
     colour_pairs: object | None = None         # (n, bins²) sparse CSR neighbouring colour-pair counts (None: not computed)
+    colour_texture: object | None = None       # (n, 10·bins) sparse CSR texture × colour counts (None: not computed)
 
     FIELDS = ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis", "reconstruction", "colour_hist",
-              "colour_pairs")
+              "colour_pairs", "colour_texture")
 
     def __len__(self) -> int:
         return len(self.kth_kl)
@@ -241,7 +248,8 @@ class NoveltyModel:
     seed: int = 0
     colour_bins: tuple[int, int, int] = (45, 16, 16)
     colour_quantile: float = 0.999
-    colour_pair_bins: tuple[int, int, int] = (18, 4, 4)
+    coarse_colour_bins: tuple[int, int, int] = (18, 4, 4)   # the colour-pair and colour-texture channels' grid
+    texture_margin: int = 4
     channels: tuple[str, ...] = ()
     rule: str = "min_p"
     threshold: float = float("-inf")                  # familiar iff familiarity ≥ threshold
@@ -267,7 +275,8 @@ class NoveltyModel:
         # a model saved before reference regions existed: one pooled reference, as it was fitted
         state.setdefault("regions", None)
         state.setdefault("region_scale", {})
-        state.setdefault("colour_pair_bins", (18, 4, 4))
+        state.setdefault("coarse_colour_bins", (18, 4, 4))
+        state.setdefault("texture_margin", 4)
         self.__dict__.update(state)
 
     def save(self, path) -> "Path":
@@ -321,11 +330,11 @@ class NoveltyModel:
                     raise ValueError("novelty channel 'colour_rarity' needs the frames' colour histograms "
                                      "(frame_inputs with colour_bins)")
                 self.models[name] = ColourRarity(self.colour_quantile).fit(x.colour_hist)
-            elif name == "colour_pairs":
-                if x.colour_pairs is None:
-                    raise ValueError("novelty channel 'colour_pairs' needs the frames' colour-pair histograms "
-                                     "(frame_inputs with colour_pair_bins)")
-                self.models[name] = ColourRarity(self.colour_quantile).fit(x.colour_pairs)
+            elif name in ("colour_pairs", "colour_texture"):
+                if getattr(x, name) is None:
+                    raise ValueError(f"novelty channel {name!r} needs the frames' {name} histograms "
+                                     "(frame_inputs with coarse_colour_bins)")
+                self.models[name] = ColourRarity(self.colour_quantile).fit(getattr(x, name))
             elif name not in ("layout_kl", "cnn_mahalanobis"):
                 raise ValueError(f"unknown novelty channel {name!r}")
         return self
@@ -353,14 +362,13 @@ class NoveltyModel:
                 out[name] = self.models[name].score(np.log(x.reconstruction + RECONSTRUCTION_FLOOR))
             elif name == "colour_rarity":
                 out[name] = self.models[name].score(x.colour_hist)
-            elif name == "colour_pairs":
-                out[name] = self.models[name].score(x.colour_pairs)
+            elif name in ("colour_pairs", "colour_texture"):
+                out[name] = self.models[name].score(getattr(x, name))
         return out
 
     def colour_inputs(self) -> dict:
         """:func:`frame_inputs`' histogram grids for this model's channels (None: a histogram it does not read)."""
-        return {"colour_bins": self.colour_bins if "colour_rarity" in self.channels else None,
-                "colour_pair_bins": self.colour_pair_bins if "colour_pairs" in self.channels else None}
+        return colour_inputs(self.channels, self.colour_bins, self.coarse_colour_bins, self.texture_margin)
 
     # -- reference regions ---------------------------------------------------------------------
     def fit_regions(self, x: NoveltyInputs, n_regions: int, components: int) -> "NoveltyModel":
@@ -486,6 +494,13 @@ class NoveltyModel:
         self.familiarity_reference = np.sort(np.asarray(fam_calibrate, np.float64))
 
 
+def colour_inputs(channels, colour_bins, coarse_colour_bins, texture_margin: int) -> dict:
+    """:func:`frame_inputs`' histogram settings for ``channels``: each histogram only where a channel reads it."""
+    return {"colour_bins": tuple(colour_bins) if "colour_rarity" in channels else None,
+            "colour_pair_bins": tuple(coarse_colour_bins) if "colour_pairs" in channels else None,
+            "colour_texture": (tuple(coarse_colour_bins), int(texture_margin)) if "colour_texture" in channels else None}
+
+
 def _median_iqr(s: np.ndarray, fallback_iqr: float) -> tuple[float, float]:
     """Median and interquartile range of ``s``; ``fallback_iqr`` where the IQR is 0 (ties)."""
     q1, med, q3 = np.quantile(s, [0.25, 0.5, 0.75])
@@ -578,7 +593,8 @@ def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[
                  far: tuple[float, float], kth_kl: np.ndarray, cnn_mahalanobis: np.ndarray,
                  reconstruction: np.ndarray | None = None,
                  colour_bins: tuple[int, int, int] | None = None,
-                 colour_pair_bins: tuple[int, int, int] | None = None) -> NoveltyInputs:
+                 colour_pair_bins: tuple[int, int, int] | None = None,
+                 colour_texture: tuple[tuple[int, int, int], int] | None = None) -> NoveltyInputs:
     """Everything the channels read for a batch of frames, from the encoder's one pass over them (the
     stage and the online service both call this).
 
@@ -588,7 +604,8 @@ def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[
     squared Mahalanobis distance of the classifier's penultimate features; ``reconstruction``: the
     autoencoder's per-cell errors (:func:`stages.encode.parce.cell_reconstruction_loss`), if any;
     ``colour_bins``: the fine HSV grid of the colour-rarity channel (None: no colour histograms);
-    ``colour_pair_bins``: the HSV grid of the colour-pair channel (None: no pair histograms).
+    ``colour_pair_bins``: the HSV grid of the colour-pair channel (None: no pair histograms);
+    ``colour_texture``: the colour-texture channel's (HSV grid, LBP margin) (None: no texture histograms).
     """
     topic_docs, _ = encoder.topic_documents(docs)
     topic_fit = topic_features(layout, topic_docs, encoder.blocks, encoder.topics.topic_word_, encoder.topics.seen_)
@@ -597,4 +614,6 @@ def frame_inputs(images: np.ndarray, grid: tuple[int, int], encoder, docs: list[
                          np.asarray(kth_kl, np.float64), np.asarray(cnn_mahalanobis, np.float64),
                          None if reconstruction is None else np.asarray(reconstruction, np.float64),
                          None if colour_bins is None else colour_histograms(images, tuple(colour_bins)),
-                         None if colour_pair_bins is None else colour_pair_histograms(images, tuple(colour_pair_bins)))
+                         None if colour_pair_bins is None else colour_pair_histograms(images, tuple(colour_pair_bins)),
+                         None if colour_texture is None else colour_texture_histograms(images, tuple(colour_texture[0]),
+                                                                                       colour_texture[1]))

@@ -579,6 +579,50 @@ def colour_pair_histograms(images, bins: tuple[int, int, int], chunk_size: int =
     return _sparse_counts(imgs, pair_codes, n_bins * n_bins, chunk_size)
 
 
+# the 8 neighbours of a pixel, clockwise from the upper left: a local binary pattern's bits in order
+LBP_NEIGHBOURS = ((-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1))
+LBP_CODES = 10               # rotation-invariant uniform patterns: 0-8 neighbours set, and the rest
+
+
+def _uniform_lbp_table() -> np.ndarray:
+    """Each 8-bit pattern's rotation-invariant uniform code (Ojala et al. 2002, riu2): the number of set
+    neighbours where the circular pattern changes at most twice, else 9."""
+    bits = (np.arange(256)[:, None] >> np.arange(8)) & 1
+    changes = (bits != np.roll(bits, 1, axis=1)).sum(axis=1)
+    return np.where(changes <= 2, bits.sum(axis=1), LBP_CODES - 1)
+
+
+UNIFORM_LBP = _uniform_lbp_table()
+
+
+def uniform_lbp(images, margin: int) -> np.ndarray:
+    """(n, H-2, W-2) int64 rotation-invariant uniform local binary pattern of every inner pixel's
+    grey level: a neighbour's bit is set where it is at least ``margin`` grey levels brighter (a
+    margin keeps flat regions' noise from drawing random patterns)."""
+    imgs = check_images(images)
+    n, H, W, _ = imgs.shape
+    grey = cv2.cvtColor(imgs.reshape(n * H, W, 3), cv2.COLOR_RGB2GRAY).reshape(n, H, W).astype(np.int16)
+    centre = grey[:, 1:-1, 1:-1] + int(margin)
+    code = np.zeros(centre.shape, np.int64)
+    for bit, (dy, dx) in enumerate(LBP_NEIGHBOURS):
+        code |= (grey[:, 1 + dy:H - 1 + dy, 1 + dx:W - 1 + dx] >= centre).astype(np.int64) << bit
+    return UNIFORM_LBP[code]
+
+
+def colour_texture_histograms(images, bins: tuple[int, int, int], margin: int, chunk_size: int = 256):
+    """(n, LBP_CODES·B) scipy.sparse CSR counts of each frame's inner pixels by their local texture
+    (:func:`uniform_lbp`) joint with their colour (:func:`hsv_codes`, B bins): a thin pole or a
+    fence's slats put an edge or a line of a colour where the fit frames had none."""
+    imgs = check_images(images)
+    n_bins = int(np.prod(bins))
+
+    def codes(batch):
+        colour = hsv_codes(batch, bins).reshape(len(batch), *batch.shape[1:3])[:, 1:-1, 1:-1]
+        return (uniform_lbp(batch, margin) * n_bins + colour).reshape(len(batch), -1)
+
+    return _sparse_counts(imgs, codes, LBP_CODES * n_bins, chunk_size)
+
+
 def _sparse_counts(imgs: np.ndarray, codes_of, n_codes: int, chunk_size: int):
     """CSR counts of each frame's codes (``codes_of(batch)`` → (m, P) ints in [0, n_codes)), a chunk
     of frames at a time."""

@@ -97,7 +97,7 @@ def _colours(n, rng, shift):
 def _inputs(n, rng, shift=0.0):
     return novelty.NoveltyInputs(rng.random((n, 9 * 131)).astype(np.float32) + shift, rng.normal(size=(n, 7)) + shift,
                                  rng.normal(size=(n, 2)), rng.random(n), rng.random(n) + shift,
-                                 None, _colours(n, rng, shift), _colours(n, rng, shift))
+                                 None, _colours(n, rng, shift), _colours(n, rng, shift), _colours(n, rng, shift))
 
 
 def _table(rng):
@@ -113,7 +113,7 @@ def _table(rng):
     x = novelty.NoveltyInputs(*(np.concatenate([getattr(p, f) for p in xs]) for f in
                                 ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")), None,
                               *(sparse.csr_matrix(np.concatenate([getattr(p, f) for p in xs]))
-                                for f in ("colour_hist", "colour_pairs")))
+                                for f in ("colour_hist", "colour_pairs", "colour_texture")))
     return x, pd.concat(meta, ignore_index=True)
 
 
@@ -127,7 +127,7 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
     model, table, _, fam_cal = fit_novelty(x, meta, enc, params)
     assert model.channels and table
     # the histogram channels are fitted, and the leak check below covers them
-    assert "colour_rarity" in model.models and "colour_pairs" in model.models
+    assert {"colour_rarity", "colour_pairs", "colour_texture"} <= set(model.models)
     fam = model.familiarity(x)
     role = meta["role"].to_numpy()
     assert fam[role == "fault_holdout"].mean() < fam[role == "holdout"].mean()
@@ -144,7 +144,7 @@ def test_fit_novelty_detects_the_shift_and_chooses_on_choose_roles_only():
                                                 getattr(x, f) * -50 + 7, getattr(x, f))
                                        for f in ("image_stats", "words", "topic_fit", "kth_kl", "cnn_mahalanobis")),
                                      None, *(sparse.csr_matrix(np.where(report[:, None], h.toarray()[::-1] * 3, h.toarray()))
-                                             for h in (x.colour_hist, x.colour_pairs)))
+                                             for h in (x.colour_hist, x.colour_pairs, x.colour_texture)))
     again, table2, _, fam_cal2 = fit_novelty(poisoned, meta, enc, params)
     assert again.channels == model.channels and again.rule == model.rule and again.threshold == model.threshold
     assert again.n_regions == model.n_regions
@@ -335,6 +335,45 @@ def test_colour_pairs_see_a_new_arrangement_of_familiar_colours():
     p = pairs.score(ood_scores.colour_pair_histograms(probe, bins))
     assert c[1] == pytest.approx(c[0])               # each colour alone: as common as ever
     assert p[1] > p[0] + 5                           # the pair: never seen (surprisal of the pseudo-count)
+
+
+def test_uniform_lbp_codes_by_hand():
+    grey = np.full((1, 5, 5), 100, np.uint8)
+    grey[0, 1, 2] = 200                      # the upper neighbour of the centre is brighter
+    grey[0, 2, 3] = 103                      # its right neighbour is brighter by less than the margin
+    img = np.repeat(grey[..., None], 3, axis=3)
+    codes = ood_scores.uniform_lbp(img, margin=4)
+    assert codes.shape == (1, 3, 3)
+    assert codes[0, 1, 1] == 1               # one neighbour set: a uniform pattern of one bit
+    assert codes[0, 0, 0] == 1               # (1, 1) sees (1, 2) to its right
+    assert codes[0, 2, 2] == 0               # (3, 3): nothing brighter around it
+    assert ood_scores.uniform_lbp(img, margin=2)[0, 1, 1] == 9   # up and right set, not adjacent: non-uniform
+    table = ood_scores.UNIFORM_LBP
+    assert table[0] == 0 and table[255] == 8 and table[0b00000111] == 3 and table[0b00000101] == 9
+    assert sorted(set(table)) == list(range(ood_scores.LBP_CODES))
+    # rotation-invariant: every rotation of a pattern gets its code
+    rotations = [((0b00011110 << k) | (0b00011110 >> (8 - k))) & 0xFF for k in range(8)]
+    assert {int(table[r]) for r in rotations} == {4}
+
+
+def test_colour_texture_sees_a_thin_line_of_a_familiar_colour():
+    # fit frames: two flat fields, red and blue, meeting in one straight edge across the frame. The probe
+    # draws a short thin red line in the blue field: red and blue as ever, but around the line's ends blue
+    # pixels meet red in patterns that no fit frame's straight edge had
+    fit = np.zeros((20, 16, 16, 3), np.uint8)
+    fit[:, :8] = (220, 20, 20)
+    fit[:, 8:] = (20, 20, 220)
+    probe = fit[:2].copy()
+    probe[1, 12, 2:14] = (220, 20, 20)
+    bins = (18, 4, 4)
+    hist = ood_scores.colour_texture_histograms(probe, bins, margin=4, chunk_size=1)
+    assert hist.shape == (2, ood_scores.LBP_CODES * 18 * 4 * 4) and hist.sum() == 2 * 14 * 14
+    colour = ood_scores.hsv_codes(probe[1:], bins).reshape(16, 16)[1:-1, 1:-1]
+    expected = ood_scores.uniform_lbp(probe[1:], 4)[0] * (18 * 4 * 4) + colour
+    np.testing.assert_array_equal(hist[1].toarray().ravel(), np.bincount(expected.ravel(), minlength=hist.shape[1]))
+    model = novelty.ColourRarity(quantile=0.95).fit(ood_scores.colour_texture_histograms(fit, bins, margin=4))
+    s = model.score(hist)
+    assert s[1] > s[0] + 5
 
 
 def test_select_channels_drops_an_early_pick_that_later_ones_make_redundant():
