@@ -281,9 +281,11 @@ encode:
     # the familiarity score (stages/encode/novelty.py): channels fitted on fit frames, p-values on
     # calibrate, channels and rule chosen on calibrate vs the shift world and the calibrate faults
     novelty:
+      # colour_pairs and colour_texture are candidates too (stages/encode/novelty.py), not in the default
+      # list: given them, the choose roles picked colour_texture, and the report roles did worse (see
+      # "Two texture channels, tried" in docs/results/obstacle_world_and_encoder.md)
       channels: [layout_kl, image_stats, image_stats_fine, image_stats_local, photometric, word_distance, topic_fit,
-                 reconstruction, cnn_mahalanobis, colour_rarity, colour_pairs,
-                 colour_texture]
+                 reconstruction, cnn_mahalanobis, colour_rarity]
       select: true
       combine: auto
       # the two residuals' components, from `python -m scripts.image_stats_components` on the choose roles

@@ -630,6 +630,33 @@ def familiarity_ablation(src: Sources) -> str:
                                                for _, r in t.iterrows()])
 
 
+TEXTURE_TRIAL = "plots/checks/texture_channels_trial"
+
+
+@table("texture_channels_trial")
+def texture_channels_trial(src: Sources) -> str:
+    """The default run beside one whose novelty candidates also held colour_pairs and colour_texture:
+    what the choose roles picked from them, and what the report roles then showed."""
+    if src.json_file(f"{TEXTURE_TRIAL}/record_obstacles.json").data != src.metrics("record_obstacles").data:
+        raise ReportError(f"{TEXTURE_TRIAL}/: recorded from another classifier run than metrics/: rerun it "
+                          "(its README.md says how)")
+    runs = [src.metrics("encode_obstacles"), src.json_file(f"{TEXTURE_TRIAL}/encode_obstacles.json")]
+    triage = [src.metrics("predict_obstacles")["triage"], src.json_file(f"{TEXTURE_TRIAL}/predict_obstacles.json")["triage"]]
+    rows = [["chosen", *("+".join(r["familiarity_model"]["channels"]) + f", {r['familiarity_model']['reference_regions']} "
+                         "regions" for r in runs)]]
+    for task in ("shift_objects_vs_calibrate", "shift_condition_vs_calibrate", "fault_vs_calibrate"):
+        rows.append([f"choose: {task}", *(f3(r["familiarity_choose"][task]["familiarity"]["auroc"]) for r in runs)])
+    for task in ("test_vs_holdout", "test_own_ground_vs_holdout", "test_other_ground_vs_holdout", "fault_vs_holdout",
+                 "fault_tilted_vs_holdout"):
+        rows.append([f"report: {task}", *(f3(r["familiarity"][task]["familiarity"]["auroc"]) for r in runs)])
+    rows.append(["report: test_vs_holdout, 10-frame window",
+                 *(f3(r["familiarity_window"]["n10"]["test_vs_holdout"]["auroc"]) for r in runs)])
+    rows.append(["triage: accuracy on passed frames", *(pct(t["competency"]["passed_accuracy"]) for t in triage)])
+    rows.append(["triage: in-distribution frames passed", *(pct(t["competency"]["in_distribution_passed_share"])
+                                                            for t in triage)])
+    return md(["", "default candidates", "with colour_pairs and colour_texture"], rows)
+
+
 @table("image_stats_components")
 def image_stats_components(src: Sources) -> str:
     t = src.csv("plots/choices/image_stats_components.csv", ("components",))

@@ -891,12 +891,6 @@ class NoveltyParams:
                 raise ParamsError(f"params.yaml: encode.obstacles.novelty.{name} must be three bin counts "
                                   f"(H, S, V), got {list(getattr(self, name))}")
 
-    def colour_inputs(self) -> dict:
-        """The histogram grids the stage's frame inputs need for these channels (None: not a candidate)."""
-        from stages.encode.novelty import colour_inputs
-
-        return colour_inputs(self.channels, self.colour_bins, self.coarse_colour_bins, self.texture_margin)
-
 
 @dataclasses.dataclass(frozen=True)
 class InterpreterParams:

@@ -17,7 +17,7 @@ def _copy(tmp_path: Path) -> Path:
     """A scratch checkout: the metrics, plots (CSVs, JSON checks), templates, pages and README (small files)."""
     for rel in ("metrics", "docs/results"):
         shutil.copytree(ROOT / rel, tmp_path / rel)
-    for src in [*ROOT.glob("plots/**/*.csv"), *ROOT.glob("plots/checks/*.json")]:
+    for src in [*ROOT.glob("plots/**/*.csv"), *ROOT.glob("plots/checks/**/*.json")]:
         (tmp_path / src.relative_to(ROOT)).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(src, tmp_path / src.relative_to(ROOT))
     shutil.copy(ROOT / "README.md", tmp_path / "README.md")
@@ -85,6 +85,9 @@ def test_a_check_from_another_run_than_the_metrics_is_refused(tmp_path):
     _edit_json(root, "predict_obstacles", lambda d: d["performance"]["test"]["msp"].update(auroc=0.5))
     with pytest.raises(report.ReportError, match=r"failure_ceiling\.csv: .*rerun"):
         report.TABLES["failure_ceiling"](report.Sources(root))
+    _edit_json(root, "record_obstacles", lambda d: d.update(frames=-1))
+    with pytest.raises(report.ReportError, match=r"texture_channels_trial/: recorded from another classifier run"):
+        report.TABLES["texture_channels_trial"](report.Sources(root))
 
 
 def test_a_missing_key_names_the_file_and_key(tmp_path):
