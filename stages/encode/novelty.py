@@ -30,8 +30,7 @@ word). Each *channel* here measures one kind of novelty as a score, higher = mor
   may be ones no fit frame showed (:class:`ColourRarity`).
 * ``colour_pairs``: the same rarity over neighbouring pixels' colour pairs on a coarser grid
   (:func:`stages.encode.ood_scores.colour_pair_histograms`): an object's edge against its ground
-  makes colour pairs no fit frame had, even where each of its colours alone is
-  common;
+  makes colour pairs no fit frame had, even where each of its colours alone is common;
 * ``colour_texture``: the same rarity over each pixel's local texture (a rotation-invariant uniform
   local binary pattern of its grey level) joint with its colour on that grid
   (:func:`stages.encode.ood_scores.colour_texture_histograms`): a thin pole or a fence's slats draw
