@@ -198,11 +198,9 @@ def assess_familiarity(layout: np.ndarray, meta: pd.DataFrame, features: np.ndar
             scores["parce"], autoencoder, reconstruction = parce_out
     if encoded is not None and images is not None:
         t0 = time.perf_counter()
-        nv = params.novelty
         x = novelty.frame_inputs(images, grid, encoded.encoder, encoded.docs, encoded.orb_dist, encoded.colour_dist,
                                  layout, encoded.far, fam.kth_kl, -base["mahalanobis"], reconstruction,
-                                 **novelty.colour_inputs(nv.channels, nv.colour_bins, nv.coarse_colour_bins,
-                                                         nv.texture_margin))
+                                 **novelty.colour_inputs(params.novelty))
         model, sel_table, channel_scores, calibrate_familiarity = fit_novelty(x, meta, encoded, params)
         if "cnn_mahalanobis" in model.channels:
             model.models["cnn_mahalanobis"] = fitted["mahalanobis"]   # the online service scores new frames with it

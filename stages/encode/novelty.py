@@ -367,7 +367,7 @@ class NoveltyModel:
 
     def colour_inputs(self) -> dict:
         """:func:`frame_inputs`' histogram grids for this model's channels (None: a histogram it does not read)."""
-        return colour_inputs(self.channels, self.colour_bins, self.coarse_colour_bins, self.texture_margin)
+        return colour_inputs(self)
 
     # -- reference regions ---------------------------------------------------------------------
     def fit_regions(self, x: NoveltyInputs, n_regions: int, components: int) -> "NoveltyModel":
@@ -493,11 +493,14 @@ class NoveltyModel:
         self.familiarity_reference = np.sort(np.asarray(fam_calibrate, np.float64))
 
 
-def colour_inputs(channels, colour_bins, coarse_colour_bins, texture_margin: int) -> dict:
-    """:func:`frame_inputs`' histogram settings for ``channels``: each histogram only where a channel reads it."""
-    return {"colour_bins": tuple(colour_bins) if "colour_rarity" in channels else None,
-            "colour_pair_bins": tuple(coarse_colour_bins) if "colour_pairs" in channels else None,
-            "colour_texture": (tuple(coarse_colour_bins), int(texture_margin)) if "colour_texture" in channels else None}
+def colour_inputs(settings) -> dict:
+    """:func:`frame_inputs`' histogram settings for ``settings.channels`` (a :class:`NoveltyModel`'s chosen
+    ones, or the params' candidates; both carry ``colour_bins``, ``coarse_colour_bins`` and
+    ``texture_margin``): each histogram only where a channel reads it."""
+    channels, coarse = settings.channels, tuple(settings.coarse_colour_bins)
+    return {"colour_bins": tuple(settings.colour_bins) if "colour_rarity" in channels else None,
+            "colour_pair_bins": coarse if "colour_pairs" in channels else None,
+            "colour_texture": (coarse, int(settings.texture_margin)) if "colour_texture" in channels else None}
 
 
 def _median_iqr(s: np.ndarray, fallback_iqr: float) -> tuple[float, float]:

@@ -337,6 +337,15 @@ def test_colour_pairs_see_a_new_arrangement_of_familiar_colours():
     assert p[1] > p[0] + 5                           # the pair: never seen (surprisal of the pseudo-count)
 
 
+def test_colour_inputs_build_only_the_histograms_a_channel_reads():
+    every = novelty.colour_inputs(NoveltyParams(colour_bins=(9, 8, 8), coarse_colour_bins=(6, 2, 2), texture_margin=7))
+    assert every == {"colour_bins": (9, 8, 8), "colour_pair_bins": (6, 2, 2), "colour_texture": ((6, 2, 2), 7)}
+    assert novelty.colour_inputs(NoveltyParams(channels=("image_stats", "colour_pairs"))) == {
+        "colour_bins": None, "colour_pair_bins": (18, 4, 4), "colour_texture": None}
+    model = novelty.NoveltyModel(grid=(3, 3), per_cell=4, orb_far=1.0, colour_far=1.0, channels=("colour_texture",))
+    assert model.colour_inputs() == {"colour_bins": None, "colour_pair_bins": None, "colour_texture": ((18, 4, 4), 4)}
+
+
 def test_uniform_lbp_codes_by_hand():
     grey = np.full((1, 5, 5), 100, np.uint8)
     grey[0, 1, 2] = 200                      # the upper neighbour of the centre is brighter
