@@ -51,7 +51,7 @@ def bench_encode(encoder: ExperienceEncoder, images: list[np.ndarray], model: no
             cells = None if ae is None else parce.cell_reconstruction_loss(ae, im[None], *model.grid)
             x = novelty.frame_inputs(im[None], model.grid, encoder, docs, orb, colour, layout,
                                      (model.orb_far, model.colour_far), np.zeros(1), np.zeros(1), cells,
-                                     **model.colour_inputs())
+                                     **novelty.colour_inputs(model))
             model.familiarity(x)
         done = time.perf_counter()
         if model is not None:      # the reference region alone, timed again (a part of familiarity above)

@@ -855,8 +855,8 @@ class NoveltyParams:
                                                        "the fit frames' distances")
     colour_bins: tuple[int, ...] = spec((45, 16, 16), ge=1, le=256, doc="colour-rarity channel: the fine "
                                         "HSV grid (H, S, V bins) its pixel colours are counted on")
-    colour_quantile: float = spec(0.999, gt=0, lt=1, doc="colour-rarity and colour-pair channels: a frame's "
-                                  "score is this quantile of its pixels' (pairs') colour surprisal")
+    colour_quantile: float = spec(0.999, gt=0, lt=1, doc="the rarity channels (colour_rarity, colour_pairs, "
+                                  "colour_texture): a frame's score is this quantile of its pixels' surprisal")
     coarse_colour_bins: tuple[int, ...] = spec((18, 4, 4), ge=1, le=256, doc="colour-pair and colour-texture "
                                                "channels: the HSV grid (H, S, V bins) of their colours")
     texture_margin: int = spec(4, ge=0, le=255, doc="colour-texture channel: a neighbour sets its bit of the "

@@ -275,9 +275,9 @@ def fit_novelty(x: "novelty.NoveltyInputs", meta: pd.DataFrame, encoded: Encoded
                                  image_stats_fine_components=nv.image_stats_fine_components, seed=params.seed,
                                  colour_bins=tuple(nv.colour_bins), colour_quantile=nv.colour_quantile,
                                  coarse_colour_bins=tuple(nv.coarse_colour_bins), texture_margin=nv.texture_margin)
+    histogram = novelty.HISTOGRAM_CHANNELS
     candidates = tuple(c for c in nv.channels if (c != "reconstruction" or x.reconstruction is not None)
-                       and (c != "colour_rarity" or x.colour_hist is not None)
-                       and (c not in ("colour_pairs", "colour_texture") or getattr(x, c) is not None))
+                       and (c not in histogram or getattr(x, histogram[c][0]) is not None))
     model.fit_channels(x.subset(sample), candidates)
     channel_scores = model.channel_scores(x, candidates)
     cal = role == "calibrate"

@@ -74,6 +74,11 @@ RECONSTRUCTION_FLOOR = 1e-6       # added to a cell's reconstruction error befor
 EMBED_COMPONENTS = 50             # leading whitened PCA scores in :meth:`NoveltyModel.embed`: past these the
                                   # components are noise, and whitening would blow them up into the distance
 IMAGE_STATS_CHANNELS = ("image_stats", "image_stats_fine")
+# the rarity channels (one ColourRarity each): channel -> the NoveltyInputs histogram it reads, and the
+# frame_inputs argument that has it computed
+HISTOGRAM_CHANNELS = {"colour_rarity": ("colour_hist", "colour_bins"),
+                      "colour_pairs": ("colour_pairs", "colour_pair_bins"),
+                      "colour_texture": ("colour_texture", "colour_texture")}
 
 
 def word_features(orb_dist: list[np.ndarray], colour_dist: list[np.ndarray], orb_far: float,
@@ -324,16 +329,12 @@ class NoveltyModel:
                     raise ValueError("novelty channel 'reconstruction' needs the autoencoder's per-cell errors "
                                      "(encode.obstacles.familiarity.parce_fit_frames > 0)")
                 self.models[name] = GaussianNovelty().fit(np.log(x.reconstruction + RECONSTRUCTION_FLOOR))
-            elif name == "colour_rarity":
-                if x.colour_hist is None:
-                    raise ValueError("novelty channel 'colour_rarity' needs the frames' colour histograms "
-                                     "(frame_inputs with colour_bins)")
-                self.models[name] = ColourRarity(self.colour_quantile).fit(x.colour_hist)
-            elif name in ("colour_pairs", "colour_texture"):
-                if getattr(x, name) is None:
-                    raise ValueError(f"novelty channel {name!r} needs the frames' {name} histograms "
-                                     "(frame_inputs with coarse_colour_bins)")
-                self.models[name] = ColourRarity(self.colour_quantile).fit(getattr(x, name))
+            elif name in HISTOGRAM_CHANNELS:
+                field, argument = HISTOGRAM_CHANNELS[name]
+                if getattr(x, field) is None:
+                    raise ValueError(f"novelty channel {name!r} needs the frames' {field} histograms "
+                                     f"(frame_inputs with {argument})")
+                self.models[name] = ColourRarity(self.colour_quantile).fit(getattr(x, field))
             elif name not in ("layout_kl", "cnn_mahalanobis"):
                 raise ValueError(f"unknown novelty channel {name!r}")
         return self
@@ -359,15 +360,9 @@ class NoveltyModel:
                 out[name] = self.models[name].score(x.image_stats)
             elif name == "reconstruction":
                 out[name] = self.models[name].score(np.log(x.reconstruction + RECONSTRUCTION_FLOOR))
-            elif name == "colour_rarity":
-                out[name] = self.models[name].score(x.colour_hist)
-            elif name in ("colour_pairs", "colour_texture"):
-                out[name] = self.models[name].score(getattr(x, name))
+            elif name in HISTOGRAM_CHANNELS:
+                out[name] = self.models[name].score(getattr(x, HISTOGRAM_CHANNELS[name][0]))
         return out
-
-    def colour_inputs(self) -> dict:
-        """:func:`frame_inputs`' histogram grids for this model's channels (None: a histogram it does not read)."""
-        return colour_inputs(self)
 
     # -- reference regions ---------------------------------------------------------------------
     def fit_regions(self, x: NoveltyInputs, n_regions: int, components: int) -> "NoveltyModel":
@@ -496,7 +491,7 @@ class NoveltyModel:
 def colour_inputs(settings) -> dict:
     """:func:`frame_inputs`' histogram settings for ``settings.channels`` (a :class:`NoveltyModel`'s chosen
     ones, or the params' candidates; both carry ``colour_bins``, ``coarse_colour_bins`` and
-    ``texture_margin``): each histogram only where a channel reads it."""
+    ``texture_margin``): each histogram only where a channel reads it (:data:`HISTOGRAM_CHANNELS`)."""
     channels, coarse = settings.channels, tuple(settings.coarse_colour_bins)
     return {"colour_bins": tuple(settings.colour_bins) if "colour_rarity" in channels else None,
             "colour_pair_bins": coarse if "colour_pairs" in channels else None,

@@ -217,7 +217,7 @@ class OnlineAssessor:
         ae = m.models.get("autoencoder")
         cells = None if ae is None else parce.cell_reconstruction_loss(ae, images, *m.grid)
         x = novelty.frame_inputs(images, m.grid, self.encoder, words[0], words[1], words[2], layout,
-                                 (m.orb_far, m.colour_far), kth_kl, cnn, cells, **m.colour_inputs())
+                                 (m.orb_far, m.colour_far), kth_kl, cnn, cells, **novelty.colour_inputs(m))
         return m.familiarity(x, self.ingested_novelty), m.embed(x)
 
     def knn_familiarity(self, features: np.ndarray, own_paths: list[str] | None = None) -> np.ndarray | None:

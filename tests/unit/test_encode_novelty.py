@@ -343,7 +343,7 @@ def test_colour_inputs_build_only_the_histograms_a_channel_reads():
     assert novelty.colour_inputs(NoveltyParams(channels=("image_stats", "colour_pairs"))) == {
         "colour_bins": None, "colour_pair_bins": (18, 4, 4), "colour_texture": None}
     model = novelty.NoveltyModel(grid=(3, 3), per_cell=4, orb_far=1.0, colour_far=1.0, channels=("colour_texture",))
-    assert model.colour_inputs() == {"colour_bins": None, "colour_pair_bins": None, "colour_texture": ((18, 4, 4), 4)}
+    assert novelty.colour_inputs(model) == {"colour_bins": None, "colour_pair_bins": None, "colour_texture": ((18, 4, 4), 4)}
 
 
 def test_uniform_lbp_codes_by_hand():
